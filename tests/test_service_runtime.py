@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import socket
+import time
 from pathlib import Path
 
 import numpy as np
@@ -75,3 +76,42 @@ def test_junk_queued_with_a_valid_packet_does_not_stop_its_reply(service):
     svc._on_krc_readable("slave")
     assert replies(krc) == [2000]
     assert svc.core.channels["slave"].monitor.invalid == 1
+
+
+def test_a_packet_that_waited_in_the_socket_counts_its_wait(service):
+    svc, krc, cell = service
+    krc.sendto(krc_packet(1000, cell.slave.start_pose), ("127.0.0.1", cell.slave.listen_port))
+    # The service is busy (or stalled) for a while before it reads the packet: the KRC waited
+    # that long for its reply, and so must the service's own latency, late count and record.
+    wait_s = 0.05
+    time.sleep(wait_s)
+    svc._on_krc_readable("slave")
+    assert replies(krc) == [1000]
+    monitor = svc.core.channels["slave"].monitor
+    assert monitor.window.percentiles()["max"] >= wait_s * 1e6
+    assert monitor.late == 1  # 50 ms is more than half of the 12 ms cycle
+
+
+def test_latency_figures_cover_one_summary_period_and_the_exporter_sees_them_all(service):
+    svc, _, _ = service
+    from rsi_controller.service.exporter import MetricsExporter
+
+    exporter = MetricsExporter(svc.core)
+    monitor = svc.core.channels["slave"].monitor
+    monitor.on_reply(0.004)
+    assert monitor.summary()["latency_us"]["max"] == pytest.approx(4000.0)
+    monitor.end_period()
+    monitor.on_reply(0.0002)
+    assert monitor.summary()["latency_us"]["max"] == pytest.approx(200.0)
+    monitor.end_period()
+    assert monitor.summary()["latency_us"]["max"] == 0.0  # a period without replies
+    # The period boundary is the summary's: the exporter's histogram still counts every reply.
+    exporter.update()
+    inf = [
+        s.value
+        for f in exporter.collect()
+        if f.name == "rsi_link_reply_latency_seconds"
+        for s in f.samples
+        if s.name.endswith("_bucket") and s.labels == {"link": "slave", "le": "+Inf"}
+    ]
+    assert inf == [2.0]

@@ -74,27 +74,21 @@ class _Histogram:
 
     def __init__(self, ring: LatencyWindow) -> None:
         self.ring = ring
-        self.seen = ring._n
+        self.seen = ring.count  # this consumer's cursor (the summary has its own period start)
         self.counts = np.zeros(len(LATENCY_BUCKETS_S) + 1, dtype=np.int64)  # last: +Inf
         self.sum_s = 0.0
         self._edges_us = np.asarray(LATENCY_BUCKETS_S) * 1e6
 
     def catch_up(self, n: int) -> None:
         """Count the samples up to ``n`` (the ring's count when the loop captured it)."""
-        buf = self.ring._buf
-        if n < self.seen:  # the ring was cleared
-            self.seen = 0
-        new = min(n - self.seen, buf.size)  # older ones were overwritten unseen
-        if new > 0:
-            end = n % buf.size
-            idx = np.arange(end - new, end) % buf.size
-            samples = buf[idx]
+        samples = self.ring.since(self.seen, n)  # older ones were overwritten unseen
+        if samples.size:
             # "le" buckets: a sample equal to an edge belongs to that bucket.
             self.counts += np.bincount(
                 np.searchsorted(self._edges_us, samples, side="left"), minlength=self.counts.size
             )
             self.sum_s += float(samples.sum()) * 1e-6
-        self.seen = n
+        self.seen = max(self.seen, n)
 
     def buckets(self) -> list[tuple[str, float]]:
         cum = np.cumsum(self.counts)
@@ -154,7 +148,7 @@ class MetricsExporter(Collector):
                 tuple(getattr(ch.monitor, attr) for attr, _ in LINK_COUNTERS),
                 ch.monitor.up,
                 ch.monitor.last_delay,
-                ch.monitor.window._n,
+                ch.monitor.window.count,
             )
             for name, ch in core.channels.items()
         }

@@ -9,6 +9,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rsi_controller.protocol.rsi import LATE_FRACTION
 from rsi_controller.types import LinkConfig
@@ -67,34 +68,51 @@ class KrcClock:
 
 
 class LatencyWindow:
-    """Receive->send latencies of the last summary period, in a fixed buffer (no growth)."""
+    """Receive->send latencies in a fixed ring (no growth), read per summary period.
+
+    Receive is the kernel's arrival stamp of the datagram (``runtime.py``), so a latency holds
+    the wake-up and any time the packet waited in the socket. ``count`` only ever grows: the
+    summary reads the samples since its period began (``end_period`` moves that start, the
+    newest ``capacity`` of them if the period had more), and the metrics exporter reads the same
+    ring with a cursor of its own, so neither consumer takes samples from the other.
+    """
 
     def __init__(self, capacity: int = 4096) -> None:
         self._buf = np.zeros(capacity)
-        self._n = 0
-        self.total = 0
-        self.max_us = 0.0
+        self.count = 0  # samples ever written (the write position, modulo the capacity)
+        self._period_start = 0
+
+    @property
+    def capacity(self) -> int:
+        return int(self._buf.size)
 
     def add(self, latency_us: float) -> None:
-        self._buf[self._n % self._buf.size] = latency_us
-        self._n += 1
-        self.total += 1
-        self.max_us = max(self.max_us, latency_us)
+        self._buf[self.count % self._buf.size] = latency_us
+        self.count += 1
+
+    def since(self, start: int, end: int | None = None) -> NDArray[np.float64]:
+        """The samples ``start`` .. ``end`` (a copy; the overwritten older ones left out)."""
+        end = self.count if end is None else end
+        start = max(start, end - self._buf.size, 0)
+        idx = np.arange(start, end) % self._buf.size
+        return self._buf[idx]
 
     def percentiles(self) -> dict[str, float]:
-        n = min(self._n, self._buf.size)
-        if n == 0:
+        """Median, tails and maximum of this summary period."""
+        samples = self.since(self._period_start)
+        if samples.size == 0:
             return {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0}
-        p50, p99, p999 = np.percentile(self._buf[:n], [50.0, 99.0, 99.9])
+        p50, p99, p999 = np.percentile(samples, [50.0, 99.0, 99.9])
         return {
             "p50": float(p50),
             "p99": float(p99),
             "p999": float(p999),
-            "max": float(self._buf[:n].max()),
+            "max": float(samples.max()),
         }
 
-    def clear(self) -> None:
-        self._n = 0
+    def end_period(self) -> None:
+        """A summary period ended: the next one's figures start from the next sample."""
+        self._period_start = self.count
 
 
 class LinkMonitor:
@@ -256,6 +274,10 @@ class LinkMonitor:
         self.window.add(us)
         if latency_s > LATE_FRACTION * self.cycle_ms / 1000.0:
             self.late += 1
+
+    def end_period(self) -> None:
+        """A summary period ended: the next summary's latency figures start afresh."""
+        self.window.end_period()
 
     def on_invalid(self) -> None:
         self.invalid += 1

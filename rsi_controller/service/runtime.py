@@ -1,8 +1,8 @@
 """The I/O shell: UDP sockets, the asyncio loop, signals and the clock around ``ServiceCore``.
 
-Event-driven: a reply is computed in the socket's reader callback, right after ``recvfrom``;
-no timer sits on the reply path. Each reader drains its socket, so after a stall only the newest
-queued KRC packet is answered (the older ones are counted as skipped). A drain reads at most
+Event-driven: a reply is computed in the socket's reader callback, right after ``recvmsg``;
+no timer sits on the reply path. A datagram's receive time is the kernel's arrival stamp. Each
+reader drains its socket, so after a stall only the newest queued KRC packet is answered (the older ones are counted as skipped). A drain reads at most
 ``MAX_DATAGRAMS_PER_WAKEUP`` datagrams, so a flood cannot hold the loop: the rest wait for the
 next wake-up, after the other sockets and the timers had their turn. The only timers are the
 silence/camera check and the once-a-second summary.
@@ -20,6 +20,8 @@ import faulthandler
 import re
 import signal
 import socket
+import struct
+import sys
 import time
 import traceback
 from collections.abc import Callable
@@ -45,9 +47,22 @@ MAX_DATAGRAMS_PER_WAKEUP = 16
 SHUTDOWN_GRACE_S = 3.0
 
 
+#: Linux SO_TIMESTAMPNS (= SCM_TIMESTAMPNS): the kernel stamps each datagram on arrival
+#: (CLOCK_REALTIME, struct timespec), so a packet's latency includes the wake-up and any time it
+#: waited in the socket while the service was busy or stalled.
+_SO_TIMESTAMPNS: int | None = getattr(
+    socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None
+)
+_TIMESPEC = struct.Struct("@qq")
+_ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
+
+
 def _bind_udp(host: str, port: int) -> socket.socket:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER)
+    if _SO_TIMESTAMPNS is not None:
+        with contextlib.suppress(OSError):  # without it: stamped when read (later, not earlier)
+            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
     try:
         sock.bind((host, port))
     except OSError as exc:
@@ -153,9 +168,8 @@ class Service:
     ) -> list[_Datagram]:
         out: list[_Datagram] = []
         for _ in range(MAX_DATAGRAMS_PER_WAKEUP):
-            t_rx = self.clock()
             try:
-                data, addr = sock.recvfrom(RECV_BUFFER)
+                data, ancillary, _flags, addr = sock.recvmsg(RECV_BUFFER, _ANCILLARY)
             except (BlockingIOError, InterruptedError):
                 return out
             except OSError as exc:  # e.g. ICMP port unreachable reported on a UDP socket
@@ -164,8 +178,19 @@ class Service:
             if addr[0] != allowed_ip:
                 on_foreign(addr[0])
                 continue
-            out.append(_Datagram(data, addr, t_rx))
+            out.append(_Datagram(data, addr, self._arrival(ancillary)))
         return out
+
+    def _arrival(self, ancillary: list[tuple[int, int, bytes]]) -> float:
+        """When the datagram arrived, on the service clock: the kernel's stamp (wall clock),
+        taken back from now by how long ago it was in wall time; now without a stamp."""
+        now, wall_ns = self.clock(), time.time_ns()
+        for level, kind, payload in ancillary:
+            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+                sec, nsec = _TIMESPEC.unpack_from(payload)
+                # Never later than now: a wall-clock step must not make a packet young.
+                return float(now - max(0, wall_ns - (sec * 1_000_000_000 + nsec)) * 1e-9)
+        return now
 
     def _contain(self, where: str, exc: Exception) -> None:
         """An unexpected exception in the loop: log it and fault, so the session ramps down."""
@@ -208,6 +233,9 @@ class Service:
                 reply = self.core.emergency_reply(name, _ipoc_hint(d))
             if reply is None:
                 continue
+            # Stamped before sendto: on loopback the KRC can have the reply before sendto
+            # returns (the receiver is woken inside the call).
+            sent = self.clock()
             try:
                 sock.sendto(reply, d.addr)
             except OSError as exc:
@@ -219,7 +247,7 @@ class Service:
                     error=str(exc),
                 )
                 return
-            self.core.on_reply_sent(name, self.clock() - d.t_rx)
+            self.core.on_reply_sent(name, sent - d.t_rx)
             # The older ones are not parsed: those with an IPOC were packets whose cycle has
             # passed, those without one could never have been answered (junk in a flood).
             stale = sum(1 for older in datagrams[:i] if _ipoc_hint(older) >= 0)
@@ -336,6 +364,8 @@ class Service:
                         self._log("summary", **summary)
                         if self.exporter is not None:
                             self.exporter.update()
+                        for ch in self.core.channels.values():
+                            ch.monitor.end_period()  # latency figures are per summary period
                         self.notifier.status(f"{summary['state']}, task t={summary['task_t_s']} s")
                 except Exception as exc:
                     self._contain("periodic checks", exc)
