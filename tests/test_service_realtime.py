@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
+import subprocess
+import sys
 
 import pytest
 
@@ -62,3 +65,32 @@ def test_a_wrong_event_loop_name_is_a_clear_config_error(tmp_path) -> None:  # t
     (tmp_path / "cell.yaml").write_text(text)
     with pytest.raises(ConfigError, match="event_loop"):
         load_cell(tmp_path / "cell.yaml")
+
+
+def test_locked_memory_does_not_read_in_every_mapped_page() -> None:
+    """mlockall locks what is resident and what is touched later, not every mapped page: the
+    service's libraries map far more than it uses, and reading all of it in took 0.4 s of
+    start-up here (seconds under load) and the memory of the whole mapping."""
+    script = (
+        "import re, json\n"
+        "import numpy, scipy.linalg, pinocchio, clarabel\n"
+        "from rsi_controller.service import realtime\n"
+        "def vm():\n"
+        "    s = open('/proc/self/status').read()\n"
+        "    return {k: int(re.search(k + r':\\s+(\\d+)', s).group(1)) for k in ('VmSize', 'VmRSS')}\n"
+        "before = vm()\n"
+        "lock = realtime._lock_memory()\n"
+        "print(json.dumps({'before': before, 'after': vm(), 'lock': lock}))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=True
+    )
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    lock = result["lock"]
+    if not lock["granted"]:  # an unprivileged run: it must say why
+        assert "RLIMIT_MEMLOCK" in lock["why"] or "mlockall" in lock["why"]
+        return
+    before, after = result["before"], result["after"]
+    mapped_not_resident = before["VmSize"] - before["VmRSS"]
+    assert after["VmRSS"] - before["VmRSS"] < 0.25 * mapped_not_resident
+    assert lock["on_fault"] is True

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
 import re
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -115,3 +118,32 @@ def test_latency_figures_cover_one_summary_period_and_the_exporter_sees_them_all
         if s.name.endswith("_bucket") and s.labels == {"link": "slave", "le": "+Inf"}
     ]
     assert inf == [2.0]
+
+
+def test_a_stop_signal_during_start_up_stops_the_service_once_it_runs(service):
+    svc, _, _ = service
+    svc.early_signals.append("SIGTERM")  # caught by run_service before the loop existed
+    final = asyncio.run(asyncio.wait_for(svc.run(), timeout=10.0))
+    assert final["state"] == "stopped"
+    assert "SIGTERM" in str(final["cause"])
+
+
+def test_run_service_keeps_a_stop_signal_that_comes_during_start_up(tmp_path):
+    cell = write_cell(tmp_path)
+    script = (
+        "import os, signal, sys\n"
+        "from rsi_controller.config import load_cell\n"
+        "from rsi_controller.service import runtime\n"
+        "real = runtime.RealtimeSetup.apply\n"
+        "def slow(self, log):\n"
+        "    os.kill(os.getpid(), signal.SIGTERM)  # arrives while the set-up runs\n"
+        "    return real(self, log)\n"
+        "runtime.RealtimeSetup.apply = slow\n"
+        f"final = runtime.run_service(load_cell({str(cell.source)!r}))\n"
+        "print('STATE', final['state'], final['cause'])\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "STATE stopped" in proc.stdout and "SIGTERM" in proc.stdout

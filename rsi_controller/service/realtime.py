@@ -3,8 +3,10 @@
 Each step is best effort (the service runs without it, slower in the tails) and is logged once in
 the ``realtime`` line, with what was asked, what was granted and why not:
 
-* ``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)``, so no page of the process is paged out
-  and faulted back in on the reply path (the systemd unit grants ``LimitMEMLOCK=infinity``).
+* ``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)``, so no page the process
+  has used is paged out and faulted back in on the reply path (the systemd unit grants
+  ``LimitMEMLOCK=infinity``). ONFAULT: pages are locked as they are touched, not all read in
+  first (the mapped libraries are three times what the service uses).
   Attempted only with an unlimited ``RLIMIT_MEMLOCK`` or as root: under a finite limit
   ``MCL_FUTURE`` would make a later allocation fail once the limit is reached.
 * ``cpu_dma_latency``: ``/dev/cpu_dma_latency`` held at 0 us for the life of the process (the
@@ -33,7 +35,7 @@ from typing import Any
 from rsi_controller.config import CellConfig
 
 CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
-_MCL_CURRENT, _MCL_FUTURE = 1, 2
+_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
 
 Log = Callable[..., None]
 
@@ -46,10 +48,13 @@ def _lock_memory() -> dict[str, Any]:
             "why": f"RLIMIT_MEMLOCK is {soft} bytes, not unlimited (LimitMEMLOCK=infinity)",
         }
     libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-    if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
-        err = ctypes.get_errno()
-        return {"granted": False, "why": f"mlockall: {os.strerror(err)}"}
-    return {"granted": True}
+    # ONFAULT: resident pages and every page touched later stay in memory, without reading in
+    # the whole of every mapped library first (0.4 s and 150 MB for this process).
+    if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0:
+        return {"granted": True, "on_fault": True}
+    if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:  # a kernel before 4.4
+        return {"granted": True, "on_fault": False}
+    return {"granted": False, "why": f"mlockall: {os.strerror(ctypes.get_errno())}"}
 
 
 class RealtimeSetup:

@@ -22,6 +22,7 @@ import signal
 import socket
 import struct
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -111,6 +112,8 @@ class Service:
         self._stop_requested_at: float | None = None
         self._terminal_at: float | None = None
         self._done = asyncio.Event()
+        # Stop signals caught before the loop took them over (run_service): honoured once it runs.
+        self.early_signals: list[str] = []
         self.notifier = Notifier(log=self._log)
         self.exporter: MetricsExporter | None = None
         if cell.service.metrics is not None:
@@ -334,6 +337,8 @@ class Service:
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.add_signal_handler(sig, self.request_stop, signal.Signals(sig).name)
+        for name in self.early_signals:
+            self.request_stop(name)
         self._log(
             "listening",
             **{n: f"{s.getsockname()[0]}:{s.getsockname()[1]}" for n, s in self.socks.items()},
@@ -424,9 +429,16 @@ def run_service(
     on_ready: Callable[[], None] | None = None,
 ) -> dict[str, Any]:
     """Blocking entry point of ``rsi-controller run``."""
-    recorder = open_recording(record, cell) if record else None
+    # A stop asked for during start-up (the preview plan takes seconds, then sockets and the
+    # realtime set-up) is kept and honoured once the loop runs, instead of killing the process
+    # without its ramp and Stop=1.
+    early: list[str] = []
+    previous = _catch_stop_signals(early)
+    recorder = None
     try:
+        recorder = open_recording(record, cell) if record else None
         service = Service(cell, recorder=recorder)
+        service.early_signals = early
         if service.notifier.watchdog_s is not None:
             # The watchdog ends a hung process with SIGABRT: leave every thread's stack in the
             # journal, so the hang can be found.
@@ -444,5 +456,17 @@ def run_service(
             setup.close()
             service.close()
     finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         if recorder is not None:
             recorder.close()
+
+
+def _catch_stop_signals(into: list[str]) -> dict[signal.Signals, Any]:
+    """Note SIGINT/SIGTERM in ``into`` until the loop takes them; the handlers they replaced."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}  # only the main thread may set handlers; its caller keeps its own
+    return {
+        sig: signal.signal(sig, lambda s, _f: into.append(signal.Signals(s).name))
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
