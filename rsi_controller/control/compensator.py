@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rsi_controller.config import CellConfig
+from rsi_controller.control import carry
 from rsi_controller.control.estimator import PlatformEstimate
 from rsi_controller.control.feedback import PassivityFeedback
 from rsi_controller.control.feedforward import MomentumQp, QpResult
@@ -90,6 +91,14 @@ class SlaveDiagnostics:
 
 
 @dataclass(frozen=True)
+class CompensatorState:
+    """Everything one :meth:`Compensator.step` carries to the next (``Compensator.state``)."""
+
+    saved: carry.Saved
+    revision: int  # the compensator's revision this state is
+
+
+@dataclass(frozen=True)
 class SlaveCommand:
     qd: FloatArray  # (6,) rad/s
     increment: FloatArray  # (6,) rad this cycle
@@ -98,6 +107,37 @@ class SlaveCommand:
 
 class Compensator:
     """The slave's controller: feedforward QP + passivity feedback + limits, one step per cycle."""
+
+    # What a step carries to the next (control/carry.py): its own memory and, through them, the
+    # feedback's, the homing's, the observer's, the preview tracker's and the QP's.
+    STEP_STATE = (
+        "_unmet_last",
+        "_qd_ff_prev",
+        "_p_arms",
+        "_observed_frame",
+        "feedback",
+        "homing",
+        "observer",
+        "preview",
+        "qp",
+    )
+    # _q: the model's configuration, both arms' entries written before each use; revision and
+    # _changes name the state (state/restore keep them).
+    NOT_STEP_STATE = (
+        "cell",
+        "mode",
+        "combine",
+        "variant",
+        "model",
+        "limits",
+        "_q",
+        "_zero3",
+        "_zero6",
+        "uses_ff",
+        "uses_fb",
+        "revision",
+        "_changes",
+    )
 
     def __init__(
         self, cell: CellConfig, model: CellModel | None = None, *, closed_form_first: bool = True
@@ -140,12 +180,30 @@ class Compensator:
             )
         self._p_arms = np.zeros(3)  # the arms' commanded momentum (x, y, rz), for the observer
         self._observed_frame = -1
+        # Names the state: a new number at every step and reset, never used twice; a restored
+        # state has the number it had. Equal revisions are equal states (compute ahead).
+        self._changes = 0
+        self.revision = 0
+
+    def state(self) -> CompensatorState:
+        """What a :meth:`step` carries to the next, so a step computed ahead can be taken back."""
+        return CompensatorState(carry.save(self), self.revision)
+
+    def restore(self, state: CompensatorState) -> None:
+        """Back to a :meth:`state` (it stays usable: restore copies)."""
+        carry.restore(self, state.saved)
+        self.revision = state.revision
+
+    def _changed(self) -> None:
+        self._changes += 1
+        self.revision = self._changes
 
     def reset(self, q_slave: ArrayLike) -> None:
         """Start from rest at ``q_slave`` (the slave's pose at RSI start): clears the feedback."""
         q = np.asarray(q_slave, dtype=float)
         if q.shape != (6,) or not np.all(np.isfinite(q)):
             raise ValueError(f"q_slave must be 6 finite joint angles, got {q_slave!r}")
+        self._changed()
         self.feedback.reset()
         self._unmet_last = None
         self._qd_ff_prev = np.zeros(6)
@@ -157,6 +215,7 @@ class Compensator:
 
     def step(self, inputs: SlaveInputs, dt: float) -> SlaveCommand:
         """One slave cycle (see the module docstring); limits are checked last."""
+        self._changed()
         q_slave = np.asarray(inputs.q_slave, dtype=float)
         qd_prev = np.asarray(inputs.qd_slave_prev, dtype=float)
         bounds = velocity_bounds(q_slave, qd_prev, self.limits, dt)
@@ -386,4 +445,4 @@ def _shifted(bounds: CycleBounds, offset: FloatArray) -> CycleBounds:
     )
 
 
-__all__ = ["Compensator", "SlaveCommand", "SlaveDiagnostics", "SlaveInputs"]
+__all__ = ["Compensator", "CompensatorState", "SlaveCommand", "SlaveDiagnostics", "SlaveInputs"]

@@ -56,6 +56,18 @@ FloatArray = NDArray[np.float64]
 class PassivityFeedback:
     """The integrator of Eq. 28 in momentum space (x, y, rz), with leak and anti-windup."""
 
+    # What a step carries to the next, and what it does not (control/carry.py).
+    STEP_STATE = (
+        "momentum",
+        "_output",
+        "frozen_components",
+        "_held_frame",
+        "_held_velocity",
+        "_held_span_s",
+        "_held_for_s",
+    )
+    NOT_STEP_STATE = ("kd", "leak_per_s", "_kd_list", "anti_windup")
+
     def __init__(self, kd: ArrayLike, leak_per_s: float = 0.0, anti_windup: bool = True) -> None:
         self.kd = np.asarray(kd, dtype=float).reshape(3)
         if np.any(self.kd < 0) or not np.all(np.isfinite(self.kd)):

@@ -131,6 +131,42 @@ class MomentumQp:
     data update (presolve off, so the pattern Clarabel keeps is the one given here).
     """
 
+    # Nothing carries from one solve to the next (control/carry.py): the buffers are refilled
+    # before each use, and a Clarabel solve starts from the data it is given (no warm start).
+    STEP_STATE: tuple[str, ...] = ()
+    NOT_STEP_STATE = (
+        "variant",
+        "closed_form_first",
+        "selection",
+        "n",
+        "slack_weights",
+        "_slack_weight_list",
+        "bounded_joints",
+        "_joint5_slot",
+        "_nx",
+        "_p_rows",
+        "_p_cols",
+        "_a_template",
+        "_a_data",
+        "_a_eq_pos",
+        "_b_flat_idx",
+        "_a_rows",
+        "_a_cols",
+        "_n_rows",
+        "_q",
+        "_b",
+        "_nb",
+        "_cones",
+        "_settings",
+        "_p_data",
+        "_solver",
+        "_h",
+        "_coupling",
+        "_kkt",
+        "_kkt_rhs",
+        "_kkt_rhs2",
+    )
+
     def __init__(
         self,
         variant: Variant,

@@ -56,6 +56,17 @@ REST_DWELL_S = 1.0
 class PostureHoming:
     """The homing velocity of one cycle (module docstring); ``reset`` sets the home pose."""
 
+    # What a step carries to the next, and what it does not (control/carry.py).
+    STEP_STATE = ("_z_rate", "_home", "_rest_for_s", "last_momentum")
+    NOT_STEP_STATE = (
+        "selection",
+        "_to_z",
+        "time_constant_s",
+        "momentum_limit",
+        "max_rate",
+        "smoothing_s",
+    )
+
     def __init__(
         self,
         selection: ArrayLike,

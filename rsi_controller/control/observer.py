@@ -78,6 +78,11 @@ def sway_inertia_stiffness(
 class SwayObserver:
     """Kalman filter of the module docstring, one ``predict`` per control cycle."""
 
+    # What a step carries to the next, and what it does not (control/carry.py). The history's
+    # arrays are replaced, never changed in place, so a copy of the deque saves it.
+    STEP_STATE = ("_s", "_p", "_past", "_u", "initialised", "updates")
+    NOT_STEP_STATE = ("dt", "_m_inv", "_phi", "_gamma", "_q", "_r", "_h", "_history")
+
     def __init__(
         self,
         inertia: ArrayLike,

@@ -289,6 +289,10 @@ class _Window:
 class PreviewTracker:
     """The per-cycle view of a plan: the planned rate at task time ``t``, or None (stale)."""
 
+    # What a step carries to the next, and what it does not (control/carry.py).
+    STEP_STATE = ("used_cycles", "stale_cycles")
+    NOT_STEP_STATE = ("plan", "tolerance_rad")
+
     def __init__(self, plan: PreviewPlan, tolerance_rad: float) -> None:
         self.plan = plan
         self.tolerance_rad = tolerance_rad

@@ -1,0 +1,215 @@
+"""A compensator step computed ahead and put back leaves no trace (control/carry.py).
+
+With every optional feature on (sway observer, homing, per-frame feedback integration, the
+preview plan, bounds binding so the interior-point solver runs), a compensator that steps ahead
+on other inputs, is restored and then steps matches, in every attribute of its whole object
+graph, a twin that only ever took the real steps. And every attribute of every object a step
+reaches is classified as step state or not, so one added later is saved or said not to need it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from typing import Any
+
+import clarabel
+import numpy as np
+import pytest
+import yaml
+
+from rsi_controller.config import CellConfig, default_cell_path, load_cell
+from rsi_controller.control.compensator import Compensator, SlaveInputs
+from rsi_controller.control.estimator import PlatformEstimate
+from rsi_controller.control.feedforward import MomentumQp
+from rsi_controller.control.preview import PreviewTracker
+from rsi_controller.control.task import MasterTask
+from rsi_controller.dynamics import CellModel
+from rsi_controller.experiments.dusting import TIGHT_SCALE, _scaled
+
+CELL = load_cell(default_cell_path())
+DT = CELL.slave.cycle_s
+REST_S = 1.5  # longer than the homing's dwell: it engages before the strokes
+
+
+def featured_cell(combine: str) -> CellConfig:
+    """Every optional controller feature on, the slave's boxes tight (bounds bind)."""
+    s = CELL.limits.slave
+    box = dataclasses.replace(
+        s,
+        velocity=_scaled(s.velocity, TIGHT_SCALE),
+        acceleration=_scaled(s.acceleration, TIGHT_SCALE),
+    )
+    return dataclasses.replace(
+        CELL,
+        limits=dataclasses.replace(CELL.limits, slave=box),
+        controller=dataclasses.replace(
+            CELL.controller,
+            mode="ff+fb",
+            combine=combine,
+            observer=True,
+            homing_time_constant_s=20.0,
+            feedback_frame_integration=True,
+        ),
+        preview=dataclasses.replace(CELL.preview, enabled=True),
+    )
+
+
+@pytest.fixture(scope="module")
+def stroke() -> MasterTask:
+    doc = yaml.safe_load(CELL.task.file.read_text())
+    doc["keyframes"] = doc["keyframes"][:4]
+    doc.pop("description", None)
+    return MasterTask.from_document(doc, REST_S, CELL.limits.master, source="stroke")
+
+
+@pytest.fixture(scope="module")
+def model() -> CellModel:
+    return CellModel(CELL.model, gravity=True)
+
+
+def estimate(k: int) -> PlatformEstimate:
+    """A camera view of a swaying platform: a new frame every 7 cycles, lost for a while."""
+    t = k * DT
+    frame = k // 7
+    lost = 400 <= k < 430
+    return PlatformEstimate(
+        valid=not lost,
+        velocity=np.array([4e-3 * math.sin(1.8 * t), 3e-3 * math.cos(2.3 * t), 1e-3]),
+        position=np.array([2e-3 * math.sin(1.8 * t), 1e-3, 0.0]),
+        rotation=np.eye(3),
+        age_s=0.06 + DT * (k % 7),
+        frame_count=frame,
+        frame_dt_s=0.08,
+    )
+
+
+#: Clarabel's objects (their module reads "builtins"): its workspace, settings and cones.
+CLARABEL_TYPES = frozenset(
+    type(x).__name__ for x in (clarabel.DefaultSettings(), clarabel.ZeroConeT(1))
+) | {"DefaultSolver", "NonnegativeConeT"}
+
+
+#: The QP's buffers, refilled before each use: a step that took the closed form leaves the
+#: interior-point solver's as the last solve (perhaps one taken ahead) left them.
+QP_BUFFERS = frozenset(("_p_data", "_a_data", "_b", "_h", "_coupling", "_kkt", "_kkt_rhs",
+                        "_kkt_rhs2"))  # fmt: skip
+
+
+def _walk(a: Any, b: Any, path: str, seen: set[int]) -> list[str]:
+    """Where the object graphs ``a`` and ``b`` differ (exact equality, arrays by value)."""
+    if a is b:
+        return []
+    if type(a) is not type(b):
+        return [f"{path}: {type(a).__name__} vs {type(b).__name__}"]
+    if isinstance(a, np.ndarray):
+        same = a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
+        return [] if same else [path]
+    if isinstance(a, float):
+        return [] if a == b or (math.isnan(a) and math.isnan(b)) else [path]
+    if isinstance(a, list | tuple | deque):
+        if len(a) != len(b):
+            return [f"{path}: length {len(a)} vs {len(b)}"]
+        return [d for i, (x, y) in enumerate(zip(a, b, strict=True))
+                for d in _walk(x, y, f"{path}[{i}]", seen)]  # fmt: skip
+    if isinstance(a, dict):
+        if a.keys() != b.keys():
+            return [f"{path}: keys"]
+        return [d for key in a for d in _walk(a[key], b[key], f"{path}[{key!r}]", seen)]
+    if type(a).__module__.startswith("rsi_controller") and hasattr(a, "__dict__"):
+        if id(a) in seen:
+            return []
+        seen.add(id(a))
+        if isinstance(a, CellModel):
+            return []  # Pinocchio's workspace: scratch, the blocks a pure function of q
+        skip = {"revision", "_changes"}  # the state's name, not the state
+        if isinstance(a, MomentumQp):
+            skip |= QP_BUFFERS
+        return [
+            d
+            for name in vars(a).keys() - skip
+            for d in _walk(getattr(a, name), getattr(b, name), f"{path}.{name}", seen)
+        ]
+    if type(a).__name__ in CLARABEL_TYPES:
+        return []  # the solver's workspace and settings (scratch: refilled before each solve)
+    return [] if a == b else [path]
+
+
+def differences(a: Any, b: Any) -> list[str]:
+    return _walk(a, b, type(a).__name__, set())
+
+
+def twins(cell: CellConfig, model: CellModel, task: MasterTask) -> tuple[Compensator, ...]:
+    out = []
+    for _ in range(2):
+        comp = Compensator(cell, model)
+        comp.plan_preview(task, streamed=True)
+        comp.reset(cell.slave.start_pose)
+        out.append(comp)
+    return tuple(out)
+
+
+@pytest.mark.parametrize("combine", ["qp", "sum"])
+def test_a_step_taken_ahead_and_put_back_leaves_no_trace(model, stroke, combine):
+    cell = featured_cell(combine)
+    ahead, plain = twins(cell, model, stroke)
+    q = np.array(cell.slave.start_pose, dtype=float)
+    qd = np.zeros(6)
+    cycles = math.floor(stroke.duration_s / DT) + 200  # the strokes, then at rest again
+    seen = {"homing": 0, "observer": 0, "held": 0, "preview": 0, "interior_point": 0}
+    for k in range(cycles):
+        t = k * DT
+        q_m, qd_m, _ = stroke.sample(t)
+        inputs = SlaveInputs(q_m, qd_m, q, qd, estimate(k), 1.0, task_t_s=t)
+        # Ahead: the next cycle's inputs as a guess (what a miss looks like), then put back.
+        q_n, qd_n, _ = stroke.sample(t + DT)
+        guess = SlaveInputs(q_n, qd_n, q, qd, estimate(k + 1), 0.9, task_t_s=t + DT)
+        before = ahead.state()
+        ahead.step(guess, DT)
+        ahead.restore(before)
+        assert ahead.revision == before.revision
+        got, want = ahead.step(inputs, DT), plain.step(inputs, DT)
+        assert got.qd.tobytes() == want.qd.tobytes(), k
+        assert got.increment.tobytes() == want.increment.tobytes(), k
+        diffs = differences(ahead, plain)
+        assert not diffs, (k, diffs[:5])
+        q, qd = q + want.increment, want.qd
+        homing, observer = plain.homing, plain.observer
+        assert homing is not None and observer is not None and plain.preview is not None
+        seen["homing"] += int(bool(np.any(homing._z_rate)))
+        seen["observer"] += int(observer.initialised)
+        seen["held"] += int(plain.feedback._held_frame is not None)
+        seen["preview"] += int(want.diagnostics.preview)
+        seen["interior_point"] += int(want.diagnostics.iterations > 0)
+    # Each feature did its work in this run, so the comparison covered its state.
+    assert all(n > 20 for n in seen.values()), seen
+
+
+def _step_graph(comp: Compensator) -> list[Any]:
+    """Every object a compensator step reaches that holds state of its own."""
+    objs = [comp, comp.feedback, comp.qp]
+    objs += [o for o in (comp.homing, comp.observer, comp.preview) if o is not None]
+    return objs
+
+
+def test_every_attribute_a_step_reaches_is_classified(model, stroke):
+    comp = twins(featured_cell("qp"), model, stroke)[0]
+    comp.step(
+        SlaveInputs(np.asarray(CELL.master.start_pose), np.zeros(6),
+                    np.asarray(CELL.slave.start_pose), np.zeros(6), estimate(0)),
+        DT,
+    )  # fmt: skip
+    graph = _step_graph(comp)
+    assert isinstance(comp.preview, PreviewTracker)
+    for obj in graph:
+        cls = type(obj)
+        state, other = set(cls.STEP_STATE), set(cls.NOT_STEP_STATE)
+        assert not state & other, f"{cls.__name__}: in both: {sorted(state & other)}"
+        unclassified = vars(obj).keys() - state - other
+        assert not unclassified, f"{cls.__name__}: unclassified attributes {sorted(unclassified)}"
+        gone = (state | other) - vars(obj).keys()
+        assert not gone, f"{cls.__name__}: classified but absent {sorted(gone)}"
+    # The objects holding state are all reached through the compensator's own step state.
+    held = {type(getattr(comp, name)) for name in Compensator.STEP_STATE}
+    assert {type(o) for o in graph[1:]} <= held
