@@ -11,18 +11,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections import deque
 from typing import Any
 
-import clarabel
 import numpy as np
 import pytest
 import yaml
+from state_walk import object_differences
 
 from rsi_controller.config import CellConfig, default_cell_path, load_cell
 from rsi_controller.control.compensator import Compensator, SlaveInputs
 from rsi_controller.control.estimator import PlatformEstimate
-from rsi_controller.control.feedforward import MomentumQp
 from rsi_controller.control.preview import PreviewTracker
 from rsi_controller.control.task import MasterTask
 from rsi_controller.dynamics import CellModel
@@ -85,59 +83,8 @@ def estimate(k: int) -> PlatformEstimate:
     )
 
 
-#: Clarabel's objects (their module reads "builtins"): its workspace, settings and cones.
-CLARABEL_TYPES = frozenset(
-    type(x).__name__ for x in (clarabel.DefaultSettings(), clarabel.ZeroConeT(1))
-) | {"DefaultSolver", "NonnegativeConeT"}
-
-
-#: The QP's buffers, refilled before each use: a step that took the closed form leaves the
-#: interior-point solver's as the last solve (perhaps one taken ahead) left them.
-QP_BUFFERS = frozenset(("_p_data", "_a_data", "_b", "_h", "_coupling", "_kkt", "_kkt_rhs",
-                        "_kkt_rhs2"))  # fmt: skip
-
-
-def _walk(a: Any, b: Any, path: str, seen: set[int]) -> list[str]:
-    """Where the object graphs ``a`` and ``b`` differ (exact equality, arrays by value)."""
-    if a is b:
-        return []
-    if type(a) is not type(b):
-        return [f"{path}: {type(a).__name__} vs {type(b).__name__}"]
-    if isinstance(a, np.ndarray):
-        same = a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
-        return [] if same else [path]
-    if isinstance(a, float):
-        return [] if a == b or (math.isnan(a) and math.isnan(b)) else [path]
-    if isinstance(a, list | tuple | deque):
-        if len(a) != len(b):
-            return [f"{path}: length {len(a)} vs {len(b)}"]
-        return [d for i, (x, y) in enumerate(zip(a, b, strict=True))
-                for d in _walk(x, y, f"{path}[{i}]", seen)]  # fmt: skip
-    if isinstance(a, dict):
-        if a.keys() != b.keys():
-            return [f"{path}: keys"]
-        return [d for key in a for d in _walk(a[key], b[key], f"{path}[{key!r}]", seen)]
-    if type(a).__module__.startswith("rsi_controller") and hasattr(a, "__dict__"):
-        if id(a) in seen:
-            return []
-        seen.add(id(a))
-        if isinstance(a, CellModel):
-            return []  # Pinocchio's workspace: scratch, the blocks a pure function of q
-        skip = {"revision", "_changes"}  # the state's name, not the state
-        if isinstance(a, MomentumQp):
-            skip |= QP_BUFFERS
-        return [
-            d
-            for name in vars(a).keys() - skip
-            for d in _walk(getattr(a, name), getattr(b, name), f"{path}.{name}", seen)
-        ]
-    if type(a).__name__ in CLARABEL_TYPES:
-        return []  # the solver's workspace and settings (scratch: refilled before each solve)
-    return [] if a == b else [path]
-
-
 def differences(a: Any, b: Any) -> list[str]:
-    return _walk(a, b, type(a).__name__, set())
+    return object_differences(a, b)
 
 
 def twins(cell: CellConfig, model: CellModel, task: MasterTask) -> tuple[Compensator, ...]:

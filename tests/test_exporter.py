@@ -98,6 +98,11 @@ def test_metrics_scraped_during_a_lockstep_run(tmp_path: Path):
         mean_s = link(last["rsi_link_reply_latency_seconds_sum"], name) / replies
         assert 0 < mean_s < 1.0
         assert link(last["rsi_link_delay"], name) >= 0
+        # Through the runtime, the commands computed ahead answer the packets of the run.
+        outcomes = {o: link(last["rsi_compute_ahead_total"], name, outcome=o)
+                    for o in ("used", "missed", "absent")}  # fmt: skip
+        assert outcomes["used"] > 0.5 * sum(outcomes.values()), outcomes
+        assert sum(outcomes.values()) <= replies
     assert last["rsi_camera_healthy"][()] == 1.0
     assert 0 <= last["rsi_camera_age_seconds"][()] < cell.camera.stale_after_s
     assert last["rsi_camera_frames_total"][()] > 0

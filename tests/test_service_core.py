@@ -62,8 +62,10 @@ class Cell:
         master_deg=None,
         slave_deg=None,
         applies: tuple[str, ...] = ("master", "slave"),
+        ahead: bool = True,
     ) -> None:
         self.core = core
+        self.ahead = ahead  # as the runtime: each link's next command computed ahead
         self.applies = applies  # the links whose KRC applies the corrections it receives
         self.q = {
             "master": np.degrees(cell.master.start_pose) if master_deg is None else master_deg,
@@ -86,6 +88,10 @@ class Cell:
             if name in self.applies:
                 self.q[name] = self.q[name] + ak  # relative mode: the KRC adds the increment
             self.replies[name].append((ipoc, ak, stop))
+            self.core.on_reply_sent(name, 1e-4)
+        if self.ahead:
+            for name in ("master", "slave"):
+                self.core.after_reply(name)
 
 
 class FailingCompensator(Compensator):

@@ -66,8 +66,10 @@ class PlatformEstimator:
         self._frame_dt = 0.0
         self.frames = 0
         self.rejected = 0
+        self.revision = 0  # counts every change of the estimator's state (update, reset)
 
     def reset(self) -> None:
+        self.revision += 1
         self._last_ts = None
         self._primed = False
         self._identical = 0
@@ -83,6 +85,7 @@ class PlatformEstimator:
         now_s: float,
     ) -> bool:
         """Feed one frame; returns False (and keeps the old estimate) for a stale or reordered one."""
+        self.revision += 1
         if self._last_frame is not None and frame <= self._last_frame and self._last_ts is not None:
             # DTrack counts frames up; an older or repeated frame is a reordered datagram.
             self.rejected += 1

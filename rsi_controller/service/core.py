@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rsi_controller.config import CellConfig, LinkConfig
-from rsi_controller.control.compensator import Compensator, SlaveInputs
+from rsi_controller.control.compensator import Compensator, SlaveCommand, SlaveInputs
 from rsi_controller.control.estimator import PlatformEstimator
 from rsi_controller.control.preconditions import start_pose_problem
 from rsi_controller.control.stops import STOP_FEEDBACK_RAMP_S, StopPlan
@@ -32,15 +32,18 @@ from rsi_controller.protocol.rsi import (
     RsiLayout,
     SensorReply,
 )
+from rsi_controller.service.ahead import Ahead, AheadCounts, after_reply, replan_slave, use_ahead
 from rsi_controller.service.guard import CommandGuard
 from rsi_controller.service.link import CameraSequence, KrcClock, LinkEvent, LinkMonitor
 from rsi_controller.service.master_watch import MasterWatch
 from rsi_controller.service.recorder import LINKS, Recorder
 from rsi_controller.service.safety import Event, SafetyMachine, State
+from rsi_controller.service.summary import core_summary
 from rsi_controller.service.sync import CommandSync, adopt_held_offset, servo_model
 from rsi_controller.task_file import load_task
 
 FloatArray = NDArray[np.float64]
+MasterState = tuple[FloatArray, FloatArray]  # q, qd
 ZERO6 = (0.0,) * 6
 
 #: After a loss, the camera must stay healthy this long before the feedback comes back.
@@ -67,6 +70,8 @@ class Channel:
     q_actual: FloatArray = field(default_factory=lambda: np.zeros(6))
     sync: CommandSync | None = None  # commanded vs measured, from RSI start on
     stop_cycles: int = 0  # cycles spent ramping in a stop
+    ahead: Ahead | None = None  # the next command, computed ahead (service/ahead.py)
+    ahead_counts: AheadCounts = field(default_factory=AheadCounts)
 
 
 class ServiceCore:
@@ -130,7 +135,8 @@ class ServiceCore:
         self._stop: StopPlan | None = None  # planned when a stop begins
         # What each link's last reply did, recorded once it is sent: the row needs the reply's
         # latency, and filling it must not delay the reply.
-        self._unrecorded: dict[str, tuple[KrcPacket, float, FloatArray]] = {}
+        self._unrecorded: dict[str, tuple[KrcPacket, float, FloatArray, str]] = {}
+        self._latency_s: dict[str, float] = {}
 
     # ------------------------------------------------------------------ datagrams
 
@@ -196,9 +202,14 @@ class ServiceCore:
 
     def on_reply_sent(self, name: str, latency_s: float) -> None:
         self.channels[name].monitor.on_reply(latency_s)
-        pending = self._unrecorded.pop(name, None)
-        if pending is not None:
+        self._latency_s[name] = latency_s
+
+    def after_reply(self, name: str) -> None:
+        """Once every queued packet is answered: the link's recording row, its next command."""
+        latency_s = self._latency_s.get(name, 0.0)
+        if (pending := self._unrecorded.pop(name, None)) is not None:
             self._write_row(self.channels[name], *pending, latency_us=latency_s * 1e6)
+        after_reply(self, name, latency_s)
 
     def on_camera_datagram(self, data: bytes, now_s: float) -> None:
         try:
@@ -242,6 +253,7 @@ class ServiceCore:
                 np.asarray(frame.rotation).reshape(3, 3),
                 self.krc_clock.now_s,
             )
+            replan_slave(self)  # the new frame changes the slave's command
 
     def tick(self, now_s: float) -> None:
         """Periodic checks between packets: silent links, camera health."""
@@ -330,7 +342,7 @@ class ServiceCore:
     # ------------------------------------------------------------------ decisions
 
     def _decide(self, ch: Channel, packet: KrcPacket, now_s: float) -> tuple[FloatArray, bool]:
-        guard = ch.guard
+        guard, ahead, ch.ahead = ch.guard, ch.ahead, None
         self.master_watch.on_packet(ch.link.role)
         if not guard.started:
             if packet.axis_actual is None:  # RSI 2.x first packet carries only the IPOC
@@ -355,11 +367,11 @@ class ServiceCore:
             self._after_ramp_step()
             self._record_later(ch, packet, now_s, increment)
             return increment, False
-        if ch.link.role == "master":
-            qd = self._master_velocity(ch)
-        else:
-            qd = self._slave_velocity(ch, now_s)
-        result = guard.apply(qd)
+        # Every check above ran on this packet; only the computation below may come from ahead.
+        result = use_ahead(self, ch, ahead, packet)
+        if result is None:
+            qd = self._master_velocity(ch) if ch.link.role == "master" else self._slave_velocity(ch)
+            result = guard.apply(qd)
         if result.non_finite:
             self._transition(Event.LIMIT_VIOLATION, f"{ch.link.name}: non-finite command")
         if result.problems:
@@ -462,34 +474,45 @@ class ServiceCore:
             decel * self.cell.safety.master_braking_fraction,
         )
 
-    def _slave_velocity(self, ch: Channel, now_s: float) -> FloatArray:
-        q_master, qd_master = self._master_state()
-        dt = ch.link.cycle_s
+    def _slave_velocity(self, ch: Channel) -> FloatArray:
+        master = self._master_state()
         now_s = self.krc_clock.now_s
         self._update_camera(now_s)
-        allowed = self.safety.feedback_allowed or self._stop_feedback_allowed()
-        target = 1.0 if (self.camera_ok and allowed and self.uses_feedback) else 0.0
-        step = dt / (STOP_FEEDBACK_RAMP_S if self.safety.ramping else FEEDBACK_RAMP_S)
-        self.feedback_scale = (
-            min(target, self.feedback_scale + step)
-            if target > self.feedback_scale
-            else max(target, self.feedback_scale - step)
-        )
-        estimate = self.estimator.estimate(now_s) if self.feedback_scale > 0 else None
-        inputs = SlaveInputs(
-            q_master=q_master,
-            qd_master=qd_master,
-            q_slave=ch.guard.q_cmd,
-            qd_slave_prev=ch.guard.qd_cmd,
-            platform=estimate,
-            feedback_gain_scale=self.feedback_scale,
-            task_t_s=self.task_t if self.stream_master else None,
-        )
+        self.feedback_scale = self._next_feedback_scale(ch.link.cycle_s)
         try:
-            cmd = self.compensator.step(inputs, dt)
+            task_t = self.task_t if self.stream_master else None
+            cmd = self._slave_step(ch, master, now_s, self.feedback_scale, task_t)
         except Exception:
             self._compensator_failed = True  # a stop then ramps the slave without it
             raise
+        self._take_slave_diagnostics(cmd)
+        return np.asarray(cmd.qd, dtype=float)
+
+    def _next_feedback_scale(self, dt: float) -> float:
+        """The feedback's gain scale this cycle: one ramp step towards on or off."""
+        allowed = self.safety.feedback_allowed or self._stop_feedback_allowed()
+        target = 1.0 if (self.camera_ok and allowed and self.uses_feedback) else 0.0
+        step = dt / (STOP_FEEDBACK_RAMP_S if self.safety.ramping else FEEDBACK_RAMP_S)
+        if target > self.feedback_scale:
+            return min(target, self.feedback_scale + step)
+        return max(target, self.feedback_scale - step)
+
+    def _slave_step(
+        self, ch: Channel, master: MasterState, now_s: float, scale: float, task_t: float | None
+    ) -> SlaveCommand:
+        """The compensator's step; its diagnostics are taken separately (compute ahead)."""
+        inputs = SlaveInputs(
+            q_master=master[0],
+            qd_master=master[1],
+            q_slave=ch.guard.q_cmd,
+            qd_slave_prev=ch.guard.qd_cmd,
+            platform=self.estimator.estimate(now_s) if scale > 0 else None,
+            feedback_gain_scale=scale,
+            task_t_s=task_t,
+        )
+        return self.compensator.step(inputs, ch.link.cycle_s)
+
+    def _take_slave_diagnostics(self, cmd: SlaveCommand) -> None:
         diag = cmd.diagnostics
         self.last_diag = diag
         self.unmet_sq_sum += float(diag.unmet_norm) ** 2
@@ -506,7 +529,6 @@ class ServiceCore:
                 )
         else:
             self.solver_failures = 0
-        return np.asarray(cmd.qd, dtype=float)
 
     def _update_camera(self, now_s: float) -> None:
         if not self.uses_feedback:
@@ -567,7 +589,7 @@ class ServiceCore:
         if compensating and not self._slave_settled(guard):
             if not np.any(self._master_state()[1]):
                 plan.master_rest_cycles += 1
-            qd = self._slave_velocity(ch, now_s)
+            qd = self._slave_velocity(ch)
             if not self._compensator_failed:
                 return guard.apply(qd).increment
         guard.begin_ramp(self.cell.safety.ramp_down_cycles)
@@ -714,10 +736,17 @@ class ServiceCore:
         self, ch: Channel, packet: KrcPacket, now_s: float, increment: FloatArray
     ) -> None:
         if self.recorder is not None:
-            self._unrecorded[ch.link.name] = (packet, now_s, increment.copy())
+            state = self.safety.state.value  # as decided, not when the row is written
+            self._unrecorded[ch.link.name] = (packet, now_s, increment.copy(), state)
 
     def _write_row(
-        self, ch: Channel, packet: KrcPacket, now_s: float, increment: FloatArray, latency_us: float
+        self,
+        ch: Channel,
+        packet: KrcPacket,
+        now_s: float,
+        increment: FloatArray,
+        state: str,
+        latency_us: float,
     ) -> None:
         if self.recorder is None:
             return
@@ -728,7 +757,7 @@ class ServiceCore:
         row["link"] = LINKS.index(ch.link.role)
         row["ipoc"] = packet.ipoc
         row["latency_us"] = latency_us
-        row["state"] = self.safety.state.value
+        row["state"] = state
         row["delay"] = packet.delay if packet.delay is not None else -1
         row["q_actual"] = ch.q_actual
         row["q_cmd"] = ch.guard.q_cmd
@@ -760,39 +789,4 @@ class ServiceCore:
     # ------------------------------------------------------------------ summaries
 
     def summary(self) -> dict[str, Any]:
-        est = self.estimator
-        diag = self.last_diag
-        platform = {}
-        if est.frames:
-            view = est.estimate(0.0)
-            platform = {
-                "x_mm": round(float(view.position[0]) * 1e3, 2),
-                "y_mm": round(float(view.position[1]) * 1e3, 2),
-                "yaw_mrad": round(view.yaw * 1e3, 3),
-                "speed_mm_s": round(float(np.hypot(*view.velocity[:2])) * 1e3, 2),
-            }
-        return {
-            "state": self.safety.state.value,
-            "platform": platform,
-            "cause": self.safety.first_cause,
-            "task_t_s": round(self.task_t, 3),
-            "camera": {
-                "ok": self.camera_ok,
-                "frames": est.frames,
-                "invalid": self.camera_invalid,
-                "rejected": est.rejected,
-                "implausible": self.camera_sequence.implausible,
-                "restarts": self.camera_sequence.restarts,
-                "feedback_scale": round(self.feedback_scale, 3),
-            },
-            "solver": {
-                "status": getattr(diag, "status", None),
-                "solve_us": round(getattr(diag, "solve_time_s", 0.0) * 1e6, 1),
-                "unmet_rms": round(math.sqrt(self.unmet_sq_sum / max(self.unmet_n, 1)), 6),
-                "saturated_cycles": self.saturated_cycles,
-                "fallback_cycles": self.fallback_cycles,
-                "guard_check_failures": self.guard_problems,
-                "preview": pv.summary() if (pv := self.compensator.preview) else None,
-            },
-            "links": {name: ch.monitor.summary() for name, ch in self.channels.items()},
-        }
+        return core_summary(self)

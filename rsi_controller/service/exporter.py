@@ -12,6 +12,7 @@ captured count), bucketed with numpy at scrape time; the window holds 4096 repli
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -28,6 +29,7 @@ from prometheus_client.core import (
 )
 from prometheus_client.registry import Collector, CollectorRegistry
 
+from rsi_controller.service.ahead import AheadCounts
 from rsi_controller.service.safety import State
 
 if TYPE_CHECKING:
@@ -53,6 +55,9 @@ LATENCY_BUCKETS_S = (
     8e-3,
     12e-3,
 )
+
+#: The outcomes of compute ahead per packet (service/ahead.py), as AheadCounts holds them.
+AHEAD_OUTCOMES = tuple(f.name for f in dataclasses.fields(AheadCounts))
 
 #: Link counters exported as ``rsi_link_<name>_total``: (attribute of LinkMonitor, help).
 LINK_COUNTERS = (
@@ -149,6 +154,7 @@ class MetricsExporter(Collector):
                 ch.monitor.up,
                 ch.monitor.last_delay,
                 ch.monitor.window.count,
+                dataclasses.astuple(ch.ahead_counts),
             )
             for name, ch in core.channels.items()
         }
@@ -281,7 +287,15 @@ class MetricsExporter(Collector):
         hist = HistogramMetricFamily(
             "rsi_link_reply_latency_seconds", "receive to send of each reply", labels=["link"]
         )
-        for name, (_, is_up, last_delay, n_latency) in links.items():
+        ahead = CounterMetricFamily(
+            "rsi_compute_ahead",
+            "packets answered with the command computed ahead (used), with the full path since "
+            "it no longer held (missed) or since none was computed (absent)",
+            labels=["link", "outcome"],
+        )
+        for name, (_, is_up, last_delay, n_latency, counts) in links.items():
+            for outcome, n in zip(AHEAD_OUTCOMES, counts, strict=True):
+                ahead.add_metric([name, outcome], float(n))
             up.add_metric([name], 1.0 if is_up else 0.0)
             if last_delay is not None:
                 delay.add_metric([name], float(last_delay))
@@ -291,6 +305,7 @@ class MetricsExporter(Collector):
         yield up
         yield delay
         yield hist
+        yield ahead
 
 
 def _gauge(name: str, text: str, value: float | bool) -> GaugeMetricFamily:

@@ -36,6 +36,16 @@ class GuardResult:
     problems: list[str]  # what check_command still finds (a start outside the limits, ...)
 
 
+@dataclass(frozen=True)
+class Proposal:
+    """A guarded command not yet let through: the result and the state it leads to."""
+
+    result: GuardResult
+    from_q_cmd: FloatArray  # the commanded position it was computed from (identity checked)
+    q_cmd: FloatArray
+    qd_cmd: FloatArray
+
+
 class CommandGuard:
     """Per-arm guard; holds the commanded position and velocity it has let through."""
 
@@ -84,19 +94,33 @@ class CommandGuard:
 
     def apply(self, qd_desired: FloatArray) -> GuardResult:
         """Clip ``qd_desired`` into every box; advances the commanded state."""
+        return self.commit(self.propose(qd_desired))
+
+    def propose(self, qd_desired: FloatArray) -> Proposal:
+        """What :meth:`apply` would let through from the current state, without advancing it
+        (the service computes a command ahead and commits it when its packet comes)."""
         dt = self.dt
         desired = np.asarray(qd_desired, dtype=float)
         non_finite = not bool(np.all(np.isfinite(desired)))
         bounds = velocity_bounds(self.q_cmd, self.qd_cmd, self.limits, dt)
         inc = clip_increment(clip_velocity(desired, bounds) * dt, self.limits)
         problems = check_command(self.q_cmd, inc, self.qd_cmd, self.limits, dt)
-        self.q_cmd = self.q_cmd + inc
-        self.qd_cmd = inc / dt
-        clipped = non_finite or float(np.max(np.abs(self.qd_cmd - desired))) > 1e-9
-        return GuardResult(
+        q_cmd = self.q_cmd + inc
+        qd_cmd = inc / dt
+        clipped = non_finite or float(np.max(np.abs(qd_cmd - desired))) > 1e-9
+        result = GuardResult(
             increment=inc,
-            qd=self.qd_cmd.copy(),
+            qd=qd_cmd.copy(),
             clipped=clipped,
             non_finite=non_finite,
             problems=problems,
         )
+        return Proposal(result=result, from_q_cmd=self.q_cmd, q_cmd=q_cmd, qd_cmd=qd_cmd)
+
+    def commit(self, proposal: Proposal) -> GuardResult:
+        """Advance to a proposal made from the current state (see :meth:`propose`)."""
+        if proposal.from_q_cmd is not self.q_cmd:
+            raise ValueError("the proposal was made from another commanded state")
+        self.q_cmd = proposal.q_cmd
+        self.qd_cmd = proposal.qd_cmd
+        return proposal.result

@@ -39,6 +39,13 @@ class MasterWatch:
         else:
             self.slave_cycles_since_master += 1
 
+    @property
+    def master_streaming(self) -> bool:
+        """The master's packets come: its last known state is its state (``state`` is pure)."""
+        # Two slave packets between two master packets are ordinary jitter between the two
+        # KRCs' clocks; a third means the master's packet of a cycle is missing.
+        return self.slave_cycles_since_master < 3
+
     def state(
         self,
         q: FloatArray,
@@ -54,12 +61,9 @@ class MasterWatch:
         ``q``, ``qd``: its last known state (setpoint when streamed); ``setpoint``: the last
         commanded position; ``tracker``: its servo model (None: not streamed, KRL drives it).
         """
-        # Two slave packets between two master packets are ordinary jitter between the two
-        # KRCs' clocks; a third means the master's packet of a cycle is missing.
-        since = self.slave_cycles_since_master
-        if since < 3:
+        if self.master_streaming:
             return q, qd
-        missed = since - 1
+        missed = self.slave_cycles_since_master - 1
         if tracker is None:
             return braking_state(q, qd, deceleration, missed * cycle_s, coast_s)
         braking = self._braking

@@ -211,12 +211,24 @@ class Service:
             self._log("fault_path_error", level="error", where=where, error=repr(again))
 
     def _on_krc_readable(self, name: str) -> None:
-        try:
-            self._answer_newest(name)
-        except Exception as exc:
-            self._contain(f"{name} reader", exc)
+        # The links never wait for each other's bookkeeping: a packet already waiting on the
+        # other link (both KRCs send at about the same instant) is answered before either
+        # link's recording row and next command (computed ahead) are done.
+        answered = []
+        for n in (name, *(other for other in self.socks if other != name)):
+            try:
+                if self._answer_newest(n):
+                    answered.append(n)
+            except Exception as exc:
+                self._contain(f"{n} reader", exc)
+        for n in answered:
+            try:
+                self.core.after_reply(n)
+            except Exception as exc:
+                self._contain(f"{n} after reply", exc)
 
-    def _answer_newest(self, name: str) -> None:
+    def _answer_newest(self, name: str) -> bool:
+        """Answer the newest queued packet of ``name``, if there is one; True if answered."""
         sock = self.socks[name]
         link = self.core.channels[name]
         datagrams = self._drain(sock, link.link.krc_ip, lambda ip: self._foreign(name, ip))
@@ -249,7 +261,7 @@ class Service:
                     link=name,
                     error=str(exc),
                 )
-                return
+                return False
             self.core.on_reply_sent(name, sent - d.t_rx)
             # The older ones are not parsed: those with an IPOC were packets whose cycle has
             # passed, those without one could never have been answered (junk in a flood).
@@ -264,7 +276,8 @@ class Service:
                     link=name,
                     skipped=stale,
                 )
-            return
+            return True
+        return False
 
     def _foreign(self, name: str, ip: str) -> None:
         self.core.channels[name].monitor.foreign += 1
