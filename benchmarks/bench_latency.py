@@ -3,7 +3,8 @@
 Run from the repository root:
 
     python3 benchmarks/bench_latency.py [--duration 20] [--rounds 2] [--cycles 12,4]
-                                        [--load idle,busy] [--out benchmarks/results/latency.json]
+                                        [--load idle,busy] [--baseline-python PY]
+                                        [--out benchmarks/results/latency.json]
 
 The client is ``benchmarks/krc_client.c``, built here with ``gcc -O2`` at run time: it plays
 both KRCs and the tracking PC, sends the master's and the slave's packet at the same instant
@@ -19,6 +20,10 @@ the minute; each figure is the pool of its rounds:
 * ``floor``: ``krc_client echo``, answering every packet at once with zero corrections;
 * ``controller``: ``rsi-controller run CELL --log-format json`` on the default car-dusting task
   (rest shortened so the master moves), mode ``ff+fb``: the slave solves its QP every packet.
+
+* ``before`` (with ``--baseline-python PY``): the same command of another install (e.g. the
+  previous release in its own venv), so a change's before and after are measured in the same
+  alternation, on the same machine load.
 
 Loads: ``idle`` (no affinity, the kernel places everything) and ``busy`` (a busy loop pinned to
 the last CPU during the case: "the other core busy"). Cycles: 12 ms and 4 ms (``#IPO_FAST``).
@@ -58,6 +63,7 @@ sys.path.insert(0, str(REPO / "tests"))
 from e2e_helpers import write_cell  # noqa: E402  (the cell copy on free ports the e2e tests use)
 
 LINKS = ("master", "slave")
+KINDS = ("floor", "controller")
 P999_TARGET_US = 1000.0
 MEDIAN_RATIO_TARGET = 3.0
 #: Master at rest this long before the car-dusting strokes start.
@@ -96,9 +102,13 @@ def _pinned(cpus: set[int] | None) -> Callable[[], None] | None:
     return lambda: os.sched_setaffinity(0, cpus)
 
 
-def _spawn(cmd: list[str], log: Path) -> subprocess.Popen[bytes]:
+def _spawn(cmd: list[str], log: Path, plain_env: bool = False) -> subprocess.Popen[bytes]:
+    # A baseline install finds its own code (and leaves no bytecode in its tree).
+    env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"} if plain_env else _env()
     with log.open("wb") as fh:
-        return subprocess.Popen(cmd, cwd=str(REPO), env=_env(), stdout=fh, stderr=subprocess.STDOUT)
+        return subprocess.Popen(
+            cmd, cwd=str(log.parent), env=env, stdout=fh, stderr=subprocess.STDOUT
+        )
 
 
 def _wait_for(proc: subprocess.Popen[bytes], log: Path, marker: str, timeout_s: float) -> None:
@@ -140,7 +150,9 @@ def _burner(cpu: int | None):  # type: ignore[no-untyped-def]
         proc.wait()
 
 
-def make_cell(directory: Path, cycle_ms: int) -> tuple[Path, dict[str, Any]]:
+def make_cell(
+    directory: Path, cycle_ms: int, event_loop: str | None = None
+) -> tuple[Path, dict[str, Any]]:
     """A copy of the default cell on free ports with ``cycle_ms`` on both links, controller ff+fb."""
     directory.mkdir(parents=True, exist_ok=True)
     write_cell(directory, rest_s=REST_S, task="default", controller={"mode": "ff+fb"})
@@ -148,6 +160,8 @@ def make_cell(directory: Path, cycle_ms: int) -> tuple[Path, dict[str, Any]]:
     data = yaml.safe_load(path.read_text())
     for link in LINKS:
         data["links"][link]["cycle_ms"] = cycle_ms
+    if event_loop is not None:
+        data.setdefault("service", {}).setdefault("realtime", {})["event_loop"] = event_loop
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path, data
 
@@ -157,6 +171,7 @@ def _controller_log(log: Path) -> dict[str, Any]:
     transitions: list[dict[str, Any]] = []
     warnings: dict[str, int] = {}
     realtime: list[dict[str, Any]] = []
+    periods: dict[str, list[dict[str, float]]] = {n: [] for n in LINKS}
     for line in log.read_text(errors="replace").splitlines():
         try:
             ev = json.loads(line)
@@ -165,6 +180,11 @@ def _controller_log(log: Path) -> dict[str, Any]:
         if not isinstance(ev, dict):
             continue
         name = ev.get("event")
+        if name in ("summary", "stopped"):
+            for n in LINKS:
+                lat = ev.get("links", {}).get(n, {}).get("latency_us")
+                if lat and lat.get("p50"):
+                    periods[n].append(lat)
         if name == "stopped":
             stopped = ev
         elif name == "safety_state":
@@ -179,9 +199,20 @@ def _controller_log(log: Path) -> dict[str, Any]:
     return {
         "state": stopped.get("state"),
         "cause": stopped.get("cause"),
-        "own_latency_us": {n: links.get(n, {}).get("latency_us") for n in LINKS},
+        # The service's own figures are per summary period: the median period's p50 and the
+        # worst period's p99.9 stand for the run.
+        "own_latency_us": {
+            n: {
+                "p50": float(np.median([p["p50"] for p in periods[n]])),
+                "p999": max(p["p999"] for p in periods[n]),
+                "periods": len(periods[n]),
+            }
+            if periods[n]
+            else None
+            for n in LINKS
+        },
         "own_late": {n: links.get(n, {}).get("late") for n in LINKS},
-        "compute_ahead": {n: links.get(n, {}).get("compute_ahead") for n in LINKS},
+        "compute_ahead": stopped.get("compute_ahead"),
         "solver": stopped.get("solver"),
         "safety_transitions": transitions,
         "realtime": realtime,
@@ -190,15 +221,27 @@ def _controller_log(log: Path) -> dict[str, Any]:
 
 
 def run_case(
-    exe: Path, kind: str, cycle_ms: int, duration_s: float, work: Path, cell: Path, data: dict
+    exe: Path,
+    kind: str,
+    cycle_ms: int,
+    duration_s: float,
+    work: Path,
+    cell: Path,
+    data: dict,
+    baseline_python: Path | None = None,
 ) -> dict[str, Any]:
-    """One responder (``floor`` or ``controller``) for ``duration_s``; raw latencies in us."""
+    """One responder (``floor``, ``controller`` or ``before``) for ``duration_s``; latencies in us."""
     ports = [data["links"][n]["listen_port"] for n in LINKS]
     sentype = data["links"]["master"]["sentype"]
     log = work / f"{kind}.log"
     if kind == "floor":
         cmd = [str(exe), "echo", str(ports[0]), str(ports[1]), sentype]
         ready = "echo: ready"
+    elif kind == "before":
+        assert baseline_python is not None
+        cmd = [str(baseline_python), "-c", CONTROLLER_CMD, "run", str(cell)]
+        cmd += ["--log-format", "json"]
+        ready = '"event": "listening"'
     else:
         cmd = [sys.executable, "-c", CONTROLLER_CMD, "run", str(cell), "--log-format", "json"]
         ready = '"event": "listening"'
@@ -218,7 +261,7 @@ def run_case(
         str(out),
     ]
     case: dict[str, Any] = {"load_avg_before": list(os.getloadavg())}
-    responder = _spawn(cmd, log)
+    responder = _spawn(cmd, log, plain_env=kind == "before")
     try:
         _wait_for(responder, log, ready, timeout_s=60.0)
         client = subprocess.run(client_cmd, capture_output=True, text=True, timeout=duration_s + 30)
@@ -230,7 +273,7 @@ def run_case(
     case["load_avg_after"] = list(os.getloadavg())
     raw = np.loadtxt(out, dtype=np.int64, ndmin=2)
     case["latency_us"] = {n: (raw[raw[:, 0] == i, 2] / 1e3).tolist() for i, n in enumerate(LINKS)}
-    if kind == "controller":
+    if kind != "floor":
         case["controller_log"] = _controller_log(log)
     return case
 
@@ -283,9 +326,15 @@ def print_table(entries: list[dict[str, Any]]) -> None:
     print("-" * len(head))
     for e in entries:
         for link in LINKS:
-            for kind in ("floor", "controller"):
+            for kind in [k for k in ("floor", "before", "controller") if k in e["stats"]]:
                 s = e["stats"][kind][link]
                 extra = ""
+                if kind == "before":
+                    c = e["comparison_before"][link]
+                    extra = (
+                        f"  {'-' if c['ratio_p50'] is None else c['ratio_p50']:>14} "
+                        f"{'-' if c['ratio_p999'] is None else c['ratio_p999']:>6}"
+                    )
                 if kind == "controller":
                     c = e["comparison"][link]
                     own = e["own_latency_us"][link]
@@ -306,7 +355,8 @@ def print_table(entries: list[dict[str, Any]]) -> None:
             )
     print(
         "us, reply kernel receive minus packet send at the client; 'late': no reply within the "
-        "cycle; 'own': the controller's logged receive->send, last summary period"
+        "cycle; 'own': the controller's logged kernel-receive->send: median period p50 / worst "
+        "period p99.9"
     )
 
 
@@ -348,6 +398,20 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--load", default="idle,busy", help="comma-separated, of idle and busy")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "latency.json")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep logs here")
+    ap.add_argument(
+        "--baseline-python",
+        type=Path,
+        default=None,
+        metavar="PY",
+        help="also run 'rsi-controller run' of another install (its python), in the same "
+        "alternation: the 'before' of a change, measured in the same run",
+    )
+    ap.add_argument(
+        "--event-loop",
+        choices=("uvloop", "asyncio"),
+        default=None,
+        help="the controller's service.realtime.event_loop (default: the cell's)",
+    )
     return ap
 
 
@@ -381,7 +445,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             "p999_us": P999_TARGET_US,
             "late": "controller <= floor",
         },
-        "controller_setup": {"mode": "ff+fb", "task": "car_dusting", "rest_s": REST_S},
+        "controller_setup": {
+            "mode": "ff+fb",
+            "task": "car_dusting",
+            "rest_s": REST_S,
+            "event_loop": args.event_loop or "the cell's",
+        },
         "results": [],
     }
     work_root = args.keep or Path(tempfile.mkdtemp(prefix="bench_latency_"))
@@ -396,19 +465,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         exe = build_client(work_root)
         for cycle in cycles:
             for load in loads:
-                cell, data = make_cell(work_root / f"{cycle}ms_{load}", cycle)
+                cell, data = make_cell(work_root / f"{cycle}ms_{load}", cycle, args.event_loop)
+                kinds = ("floor", "before", "controller") if args.baseline_python else KINDS
                 pooled: dict[str, dict[str, list[float]]] = {
-                    k: {n: [] for n in LINKS} for k in ("floor", "controller")
+                    k: {n: [] for n in LINKS} for k in kinds
                 }
                 rounds: list[dict[str, Any]] = []
                 own: dict[str, Any] = {}
                 with _burner(ncpu - 1 if load == "busy" else None):
                     for r in range(args.rounds):
-                        for kind in ("floor", "controller"):
+                        for kind in kinds:
                             print(f"  {cycle} ms {load} round {r + 1} {kind} ...", flush=True)
                             work = work_root / f"{cycle}ms_{load}" / f"r{r}"
                             work.mkdir(parents=True, exist_ok=True)
-                            case = run_case(exe, kind, cycle, args.duration, work, cell, data)
+                            case = run_case(
+                                exe,
+                                kind,
+                                cycle,
+                                args.duration,
+                                work,
+                                cell,
+                                data,
+                                args.baseline_python,
+                            )
                             for n in LINKS:
                                 pooled[kind][n].extend(case["latency_us"][n])
                             summary = {
@@ -429,6 +508,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "comparison": {
                             n: compare(st["floor"][n], st["controller"][n]) for n in LINKS
                         },
+                        "comparison_before": {
+                            n: compare(st["floor"][n], st["before"][n]) for n in LINKS
+                        }
+                        if "before" in st
+                        else None,
                         "own_latency_us": own,
                         "rounds": rounds,
                     }

@@ -1,0 +1,137 @@
+"""Time of the reply path per packet, with and without compute ahead (no sockets).
+
+Run: python3 benchmarks/bench_reply_path.py [--cycles N] [--out FILE]
+
+Two ``ServiceCore`` of the default cell (task rest shortened to 0.5 s, so the strokes run) are fed
+the same hand-written KRC packets and tracking frames, cycle by cycle and interleaved, so both see
+the same load: one as the runtime feeds it (``after_reply`` after both links are answered: each
+link's next command computed ahead), one without. The KRCs apply the corrections. Timed per
+packet (perf_counter, in-process): ``on_krc_datagram`` (parse, every per-packet check, the
+command, the reply), what stands between a packet's arrival and its reply, and separately
+``after_reply`` (the work moved off the reply path). Reported per link and mode (us): median,
+p90, p99, max, and how many packets were answered from a command computed ahead. The replies
+of both cores are compared byte for byte. Results go to benchmarks/results/reply_path.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import gc
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from machine import machine_facts
+
+from rsi_controller.config import default_cell_path, load_cell
+from rsi_controller.service.core import ServiceCore
+
+REPO = Path(__file__).resolve().parents[1]
+DT_MS = 12
+
+
+def rob(ipoc: int, axes_deg: np.ndarray) -> bytes:
+    axes = " ".join(f'A{i + 1}="{a:.4f}"' for i, a in enumerate(axes_deg))
+    cart = 'X="0" Y="0" Z="0" A="0" B="0" C="0"'
+    return (
+        f'<Rob Type="KUKA"><RIst {cart}/><RSol {cart}/><AIPos {axes}/><ASPos {axes}/>'
+        f'<Delay D="0"/><IPOC>{ipoc}</IPOC></Rob>'
+    ).encode()
+
+
+def frame(n: int, t: float) -> bytes:
+    x, y = 2.0 * math.sin(1.8 * t), 1.5 * math.cos(2.3 * t)  # mm: a sway for the feedback
+    return (
+        f"fr {n}\r\nts {t:.6f}\r\n6d 1 [1 1.000][{x:.3f} {y:.3f} 0.000]"
+        "[1.000000 0.000000 0.000000 0.000000 1.000000 0.000000 0.000000 0.000000 1.000000]\r\n"
+    ).encode()
+
+
+def stats(us: list[float]) -> dict[str, float]:
+    a = np.asarray(us)
+    return {
+        "median_us": round(float(np.median(a)), 1),
+        "p90_us": round(float(np.percentile(a, 90)), 1),
+        "p99_us": round(float(np.percentile(a, 99)), 1),
+        "max_us": round(float(a.max()), 1),
+        "n": int(a.size),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cycles", type=int, default=3000, help="12 ms cycles (3000: 36 s)")
+    ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "reply_path.json")
+    args = ap.parse_args(argv)
+    load_before = os.getloadavg()
+    base = load_cell(default_cell_path())
+    cell = dataclasses.replace(base, task=dataclasses.replace(base.task, rest_s=0.5))
+    cores = {"ahead": ServiceCore(cell), "full": ServiceCore(cell)}
+    q = {
+        mode: {
+            "master": np.degrees(cell.master.start_pose),
+            "slave": np.degrees(cell.slave.start_pose),
+        }
+        for mode in cores
+    }
+    reply_us: dict[str, dict[str, list[float]]] = {m: {"master": [], "slave": []} for m in cores}
+    after_us: dict[str, list[float]] = {"master": [], "slave": []}
+    differ = 0
+    gc.collect()
+    gc.freeze()
+    clock = time.perf_counter_ns
+    for k in range(args.cycles):
+        t = k * DT_MS / 1000
+        replies: dict[str, dict[str, bytes]] = {m: {} for m in cores}
+        for mode, core in cores.items():
+            if k % 7 == 0:
+                core.on_camera_datagram(frame(k // 7 + 1, t), t)
+            for name, ipoc0 in (("master", 10_000_000), ("slave", 20_000_000)):
+                data = rob(ipoc0 + DT_MS * (k + 1), q[mode][name])
+                t0 = clock()
+                reply = core.on_krc_datagram(name, data, t)
+                reply_us[mode][name].append((clock() - t0) / 1e3)
+                assert reply is not None
+                replies[mode][name] = reply
+                core.on_reply_sent(name, 1e-4)
+                ak = reply.split(b"<AK ", 1)[1].split(b"/>", 1)[0].decode()
+                inc = [float(v.split('"')[1]) for v in ak.split()]
+                q[mode][name] = q[mode][name] + np.asarray(inc)
+            if mode == "ahead":
+                for name in ("master", "slave"):
+                    t0 = clock()
+                    core.after_reply(name)
+                    after_us[name].append((clock() - t0) / 1e3)
+        differ += int(replies["ahead"] != replies["full"])
+    result = {
+        "command": " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])]),
+        "machine": machine_facts(load_before),
+        "cycles": args.cycles,
+        "cycles_with_differing_replies": differ,
+        "reply_path": {
+            mode: {name: stats(v) for name, v in per.items()} for mode, per in reply_us.items()
+        },
+        "after_reply": {name: stats(v) for name, v in after_us.items()},
+        "compute_ahead": cores["ahead"].summary()["compute_ahead"],
+        "state": {mode: core.safety.state.value for mode, core in cores.items()},
+    }
+    for mode, per in result["reply_path"].items():
+        for name, s in per.items():
+            print(
+                f"reply path {mode:5s} {name:6s}: median {s['median_us']} us, p99 {s['p99_us']} us"
+            )
+    for name, s in result["after_reply"].items():
+        print(f"after_reply      {name:6s}: median {s['median_us']} us, p99 {s['p99_us']} us")
+    print(f"compute ahead: {result['compute_ahead']}; cycles with differing replies: {differ}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    return 0 if differ == 0 else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
