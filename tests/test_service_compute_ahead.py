@@ -13,6 +13,7 @@ from state_walk import object_differences
 from test_service_core import packet, parse_reply
 
 from rsi_controller.config import CellConfig, default_cell_path, load_cell
+from rsi_controller.control.compensator import Compensator, CompensatorState
 from rsi_controller.service.ahead import replan
 from rsi_controller.service.core import ServiceCore
 
@@ -283,3 +284,29 @@ def test_computing_ahead_changes_nothing_but_the_command_it_keeps(short_task, fe
         assert planned.channels[name].ahead is not None
     diffs = object_differences(planned, plain, skip=frozenset({"ahead"}))
     assert not diffs, diffs[:5]
+
+
+class StateFailsOnce(Compensator):
+    """The real compensator whose state() raises once (a bug in compute ahead, injected)."""
+
+    def __init__(self, cell: CellConfig) -> None:
+        super().__init__(cell)
+        self.failed = False
+
+    def state(self) -> CompensatorState:
+        if not self.failed:
+            self.failed = True
+            raise RuntimeError("injected")
+        return super().state()
+
+
+def test_a_failure_computing_ahead_leaves_the_full_path_for_the_rest_of_the_session(cell):
+    logged: list[str] = []
+    core = ServiceCore(cell, compensator=StateFailsOnce(cell), log=lambda e, **kw: logged.append(e))
+    full = drive(ServiceCore(cell), cell, 300, ahead=False, order="master_first")
+    assert drive(core, cell, 300, ahead=True, order="master_first") == full
+    slave, master = core.channels["slave"], core.channels["master"]
+    assert core.safety.state.value == "running"
+    assert slave.ahead_counts.failures == 1 and slave.ahead_counts.used == 0
+    assert master.ahead_counts.used > 250  # the other link is not concerned
+    assert "compute_ahead_failed" in logged

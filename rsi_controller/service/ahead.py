@@ -28,6 +28,7 @@ path's (``tests/test_service_compute_ahead.py``), also with the optional control
 from __future__ import annotations
 
 import dataclasses
+import traceback
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -50,6 +51,11 @@ class AheadCounts:
     used: int = 0  # packets answered from the command computed ahead
     missed: int = 0  # a command was computed ahead but no longer held: full path
     absent: int = 0  # none was ready (not computed in this state, or thrown away)
+    failures: int = 0  # computing ahead raised: off for this link from then on (full path)
+
+
+#: The per-packet outcomes among the counts (the metric's label values).
+OUTCOMES = ("used", "missed", "absent")
 
 
 @dataclass
@@ -74,7 +80,8 @@ def nominal(core: ServiceCore, ch: Channel) -> bool:
     """The plain steady running state: nothing the safety work tracks is off."""
     mon = ch.monitor
     return (
-        core.safety.state == State.RUNNING
+        ch.ahead_counts.failures == 0
+        and core.safety.state == State.RUNNING
         and not core.safety.ramping
         and core._stop is None
         and not core._not_following
@@ -147,7 +154,7 @@ def plan_ahead(core: ServiceCore, name: str) -> None:
         cmd = core._slave_step(ch, (q_master, qd_master), krc_now_s, scale, task_t)
         after = core.compensator.state()
     finally:
-        core.compensator.restore(before)
+        _put_back(core, before)
     if cmd.diagnostics.fallback:
         return  # a failing solver is counted and judged on the full path
     ch.ahead = Ahead(
@@ -163,6 +170,15 @@ def plan_ahead(core: ServiceCore, name: str) -> None:
         command=cmd,
         feedback_scale=scale,
     )
+
+
+def _put_back(core: ServiceCore, before: CompensatorState) -> None:
+    try:
+        core.compensator.restore(before)
+    except Exception as exc:
+        # The controller's state is no longer known: the session must not go on with it.
+        core.internal_error(f"compute ahead could not restore the compensator: {exc!r}")
+        raise
 
 
 def _holds(core: ServiceCore, ch: Channel, ahead: Ahead, packet: KrcPacket) -> bool:
@@ -236,14 +252,16 @@ def replan_slave(core: ServiceCore) -> None:
 def replan(core: ServiceCore, name: str) -> None:
     try:
         plan_ahead(core, name)
-    except Exception as exc:  # the full path will answer; a bug here must be seen
-        core.channels[name].ahead = None
+    except Exception as exc:  # the full path answers from now on; a bug here must be seen
+        ch = core.channels[name]
+        ch.ahead = None
+        ch.ahead_counts.failures += 1
         core.log(
             "compute_ahead_failed",
             link=name,
             error=repr(exc),
+            traceback=traceback.format_exc(limit=8),
             level="error",
-            rate_key=f"ahead-{name}",
         )
 
 

@@ -12,7 +12,6 @@ captured count), bucketed with numpy at scrape time; the window holds 4096 repli
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import threading
 import time
@@ -29,7 +28,7 @@ from prometheus_client.core import (
 )
 from prometheus_client.registry import Collector, CollectorRegistry
 
-from rsi_controller.service.ahead import AheadCounts
+from rsi_controller.service.ahead import OUTCOMES as AHEAD_OUTCOMES
 from rsi_controller.service.safety import State
 
 if TYPE_CHECKING:
@@ -55,9 +54,6 @@ LATENCY_BUCKETS_S = (
     8e-3,
     12e-3,
 )
-
-#: The outcomes of compute ahead per packet (service/ahead.py), as AheadCounts holds them.
-AHEAD_OUTCOMES = tuple(f.name for f in dataclasses.fields(AheadCounts))
 
 #: Link counters exported as ``rsi_link_<name>_total``: (attribute of LinkMonitor, help).
 LINK_COUNTERS = (
@@ -154,7 +150,7 @@ class MetricsExporter(Collector):
                 ch.monitor.up,
                 ch.monitor.last_delay,
                 ch.monitor.window.count,
-                dataclasses.astuple(ch.ahead_counts),
+                tuple(getattr(ch.ahead_counts, o) for o in AHEAD_OUTCOMES),
             )
             for name, ch in core.channels.items()
         }
