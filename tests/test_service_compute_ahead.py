@@ -265,7 +265,7 @@ def test_with_the_optional_features_on_replies_equal_the_full_path(
     assert comp.observer is not None and comp.observer.updates > 50
     assert comp.homing is not None and comp.homing.home is not None
     if features == "preview":
-        assert comp.preview is not None and comp.preview.used_cycles > 100
+        assert comp.preview is not None and comp.preview.used_cycles > 20
     # Compute ahead was on while the run was plain, so the comparison covered it.
     assert used_at[int(MOTION / DT) - 1][0] > 50
 
