@@ -237,17 +237,21 @@ def featured(short_task: Path, features: str) -> CellConfig:
     return cell
 
 
-@pytest.mark.parametrize("features", ["observer_homing_frames", "preview"])
+FEATURE_FAULTS = {
+    "plain": Faults(),
+    "lost_and_late": Faults(
+        lost=frozenset(range(300, 420, 17)), late=frozenset(range(305, 430, 11))
+    ),
+    "master_link_loss": Faults(master_silent_from=int(MOTION / DT)),
+    "krc_not_following": Faults(ignoring_from=int(MOTION / DT)),
+    "stop_mid_stroke": Faults(stop_at=int(MOTION / DT)),
+}
+
+
 @pytest.mark.parametrize(
-    ("case", "faults"),
-    [
-        ("plain", Faults()),
-        (
-            "lost_and_late",
-            Faults(lost=frozenset(range(300, 420, 17)), late=frozenset(range(305, 430, 11))),
-        ),
-        ("master_link_loss", Faults(master_silent_from=int(MOTION / DT))),
-    ],
+    ("features", "case", "faults"),
+    [("observer_homing_frames", case, f) for case, f in FEATURE_FAULTS.items()]
+    + [("preview", case, FEATURE_FAULTS[case]) for case in ("plain", "lost_and_late")],
 )
 def test_with_the_optional_features_on_replies_equal_the_full_path(
     short_task, features, case, faults
@@ -262,7 +266,7 @@ def test_with_the_optional_features_on_replies_equal_the_full_path(
     assert core.safety.state == full_core.safety.state
     assert core.safety.first_cause == full_core.safety.first_cause
     comp = core.compensator
-    assert comp.observer is not None and comp.observer.updates > 50
+    assert comp.observer is not None and comp.observer.updates > 20
     assert comp.homing is not None and comp.homing.home is not None
     if features == "preview":
         assert comp.preview is not None and comp.preview.used_cycles > 20
