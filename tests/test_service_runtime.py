@@ -147,3 +147,21 @@ def test_run_service_keeps_a_stop_signal_that_comes_during_start_up(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "STATE stopped" in proc.stdout and "SIGTERM" in proc.stdout
+
+
+def test_a_stall_of_the_service_itself_is_not_silence_of_the_krc(service):
+    """A lockstep KRC waits for the reply: a packet that waited in the socket while the service
+    was stalled counts its wait in the latency, but is no silence of the KRC's."""
+    svc, krc, cell = service
+    port = cell.slave.listen_port
+    krc.sendto(krc_packet(1000, cell.slave.start_pose), ("127.0.0.1", port))
+    svc._on_krc_readable("slave")
+    monitor = svc.core.channels["slave"].monitor
+    assert replies(krc) == [1000] and monitor.up
+    krc.sendto(krc_packet(1012, cell.slave.start_pose), ("127.0.0.1", port))
+    time.sleep(monitor.silent_s + 0.05)  # the service is stalled with the packet waiting
+    svc._on_krc_readable("slave")
+    svc.core.tick(svc.now())
+    assert replies(krc) == [1012]
+    assert monitor.up, "the KRC sent on time; the wait was the service's"
+    assert monitor.window.percentiles()["max"] >= monitor.silent_s * 1e6

@@ -86,7 +86,8 @@ def _ipoc_hint(d: _Datagram) -> int:
 class _Datagram:
     data: bytes
     addr: tuple[str, int]
-    t_rx: float
+    t_rx: float  # arrival (the kernel's stamp): where the reply's latency starts
+    t_read: float  # when the service took it: the time of its cycle for the core
 
 
 class Service:
@@ -181,19 +182,21 @@ class Service:
             if addr[0] != allowed_ip:
                 on_foreign(addr[0])
                 continue
-            out.append(_Datagram(data, addr, self._arrival(ancillary)))
+            out.append(_Datagram(data, addr, *self._arrival(ancillary)))
         return out
 
-    def _arrival(self, ancillary: list[tuple[int, int, bytes]]) -> float:
-        """When the datagram arrived, on the service clock: the kernel's stamp (wall clock),
-        taken back from now by how long ago it was in wall time; now without a stamp."""
+    def _arrival(self, ancillary: list[tuple[int, int, bytes]]) -> tuple[float, float]:
+        """When the datagram arrived and when it was read, on the service clock. Arrival is the
+        kernel's stamp (wall clock), taken back from now by how long ago it was in wall time
+        (now without a stamp). The core gets the read time: a packet that waited while the
+        service was stalled is no silence of the KRC (a lockstep KRC waits for the reply)."""
         now, wall_ns = self.clock(), time.time_ns()
         for level, kind, payload in ancillary:
             if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
                 sec, nsec = _TIMESPEC.unpack_from(payload)
                 # Never later than now: a wall-clock step must not make a packet young.
-                return float(now - max(0, wall_ns - (sec * 1_000_000_000 + nsec)) * 1e-9)
-        return now
+                return float(now - max(0, wall_ns - (sec * 1_000_000_000 + nsec)) * 1e-9), now
+        return now, now
 
     def _contain(self, where: str, exc: Exception) -> None:
         """An unexpected exception in the loop: log it and fault, so the session ramps down."""
@@ -241,7 +244,7 @@ class Service:
         for i in range(len(datagrams) - 1, -1, -1):
             d = datagrams[i]
             try:
-                reply = self.core.on_krc_datagram(name, d.data, d.t_rx - self.t0)
+                reply = self.core.on_krc_datagram(name, d.data, d.t_read - self.t0)
             except Exception as exc:
                 self._contain(f"{name} reply path", exc)
                 # The KRC still gets an answer for its cycle: the ramp towards rest, then Stop.
@@ -296,7 +299,7 @@ class Service:
             for d in self._drain(
                 self.camera_sock, self.cell.camera.source_ip, self._camera_foreign
             ):
-                self.core.on_camera_datagram(d.data, d.t_rx - self.t0)
+                self.core.on_camera_datagram(d.data, d.t_read - self.t0)
         except Exception as exc:
             self._contain("camera reader", exc)
 
