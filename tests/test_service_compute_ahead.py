@@ -247,11 +247,30 @@ FEATURE_FAULTS = {
     "stop_mid_stroke": Faults(stop_at=int(MOTION / DT)),
 }
 
+DEFAULT_FEATURE_CASES = {
+    ("observer_homing_frames", "plain"),
+    ("observer_homing_frames", "lost_and_late"),
+    ("preview", "plain"),
+}
+
 
 @pytest.mark.parametrize(
     ("features", "case", "faults"),
-    [("observer_homing_frames", case, f) for case, f in FEATURE_FAULTS.items()]
-    + [("preview", case, FEATURE_FAULTS[case]) for case in ("plain", "lost_and_late")],
+    [
+        # The default run: plain and lost/late cycles with the observer, homing and per-frame
+        # integration, plain with the preview; the rest with -m slow.
+        pytest.param(
+            features,
+            case,
+            FEATURE_FAULTS[case],
+            marks=() if (features, case) in DEFAULT_FEATURE_CASES else pytest.mark.slow,
+        )
+        for features, cases in (
+            ("observer_homing_frames", FEATURE_FAULTS),
+            ("preview", ("plain", "lost_and_late")),
+        )
+        for case in cases
+    ],
 )
 def test_with_the_optional_features_on_replies_equal_the_full_path(
     short_task, features, case, faults
