@@ -3,6 +3,7 @@
 Run from the repository root (it takes ``--duration`` seconds of wall time):
 
     nice -n 10 python3 benchmarks/soak.py [--duration 3600] [--motion-s 1800]
+                                          [--sched-fifo 80] [--set controller.KEY=VALUE ...]
                                           [--out benchmarks/results/soak.json]
 
 One session, the way a cell runs it: ``rsi-controller run CELL --record FILE --log-format json``
@@ -30,6 +31,14 @@ machine a real KRC's Timeout (100 late cycles in a row) and the service's link-s
 (80 cycles here) end the session long before the hour; ``--krc-timeout-cycles`` and
 ``--link-silent-cycles`` raise them so the soak measures memory and drift over the whole hour,
 and every late reply is still counted as the KRC sees it.
+
+``--sched-fifo PRIO`` runs the soak the way the sensor PC runs the service: the copied cell asks
+for ``service.realtime.sched_fifo_priority: PRIO`` (the service applies it itself and logs what
+was granted), and the emulator, which plays the two KRCs (real-time machines of their own in a
+cell), runs under ``chrt -f PRIO``. Both wait in ``select`` between packets, so neither can hold a
+core; the kernel's real-time throttling leaves the rest of the machine its share regardless.
+Needs ``CAP_SYS_NICE``. ``--set SECTION.KEY=VALUE`` (repeatable; the value is read as YAML)
+changes one setting of the copied cell, e.g. ``--set controller.homing_time_constant_s=10``.
 """
 
 from __future__ import annotations
@@ -67,6 +76,8 @@ from bench_latency import (  # noqa: E402  (the same process handling as the lat
 )
 from e2e_helpers import write_cell  # noqa: E402
 
+from rsi_controller.config import default_cell_path, load_cell  # noqa: E402
+
 RSS_TARGET_KB = 1024
 #: The master counts as resting below this joint speed (ground truth), rad/s.
 MASTER_AT_REST_RAD_S = 1e-4
@@ -90,22 +101,56 @@ def repeated_task(path: Path, motion_s: float) -> float:
     return float(out[-1]["t"])
 
 
+def parse_setting(text: str) -> tuple[list[str], Any]:
+    """``"controller.homing_time_constant_s=10"`` -> (["controller", "homing_time_constant_s"], 10)."""
+    key, sep, value = text.partition("=")
+    path = key.strip().split(".")
+    if not sep or len(path) < 2 or not all(path):
+        raise argparse.ArgumentTypeError(f"expected SECTION.KEY=VALUE, got {text!r}")
+    return path, yaml.safe_load(value)
+
+
+def apply_setting(data: dict[str, Any], path: list[str], value: Any) -> None:
+    """Set one existing setting of a cell file; a misspelt key is an error, not a new key."""
+    node: Any = data
+    for part in path[:-1]:
+        if not isinstance(node, dict) or part not in node:
+            raise BenchError(f"--set {'.'.join(path)}: the cell has no section {part!r}")
+        node = node[part]
+    if not isinstance(node, dict):
+        raise BenchError(f"--set {'.'.join(path)}: {path[-2]!r} is not a section")
+    node[path[-1]] = value
+
+
 def make_cell(
-    work: Path, motion_s: float, link_silent_cycles: int, mode: str = "ff+fb"
+    work: Path,
+    motion_s: float,
+    link_silent_cycles: int | None,
+    mode: str = "ff+fb",
+    settings: Sequence[tuple[list[str], Any]] = (),
+    sched_fifo: int = 0,
 ) -> tuple[Path, float]:
+    default_silence = yaml.safe_load(default_cell_path().read_text())["safety"][
+        "link_silent_cycles"
+    ]
     write_cell(
         work,
         rest_s=REST_S,
         task="default",
         controller={"mode": mode},
-        safety={"link_silent_cycles": link_silent_cycles},
+        safety={"link_silent_cycles": link_silent_cycles or default_silence},
     )
     path = work / "cell.yaml"
     data = yaml.safe_load(path.read_text())
     task_path = work / "soak_task.yaml"
     length = repeated_task(task_path, motion_s)
     data["task"]["file"] = str(task_path)
+    if sched_fifo:
+        data["service"]["realtime"]["sched_fifo_priority"] = sched_fifo
+    for key, value in settings:
+        apply_setting(data, key, value)
     path.write_text(yaml.safe_dump(data, sort_keys=False))
+    load_cell(path)  # a setting the cell refuses fails here, before anything runs
     return path, length
 
 
@@ -160,11 +205,13 @@ def run_soak(
     work: Path,
     rss_every_s: float,
     warmup_s: float,
-    link_silent_cycles: int = 80,
+    link_silent_cycles: int | None = None,
     krc_timeout_cycles: int | None = None,
     mode: str = "ff+fb",
+    settings: Sequence[tuple[list[str], Any]] = (),
+    sched_fifo: int = 0,
 ) -> dict[str, Any]:
-    cell, motion_len = make_cell(work, motion_s, link_silent_cycles, mode)
+    cell, motion_len = make_cell(work, motion_s, link_silent_cycles, mode, settings, sched_fifo)
     scenario = work / "soak_scenario.yaml"
     scenario.write_text(
         "name: soak\ncamera: {noise_mm: 0.3, noise_mrad: 0.2}\n"
@@ -178,7 +225,9 @@ def run_soak(
         "duration_s": duration_s,
         "motion_s": round(motion_len + REST_S, 3),
         "controller_mode": mode,
-        "link_silent_cycles": link_silent_cycles,
+        "settings": {".".join(k): v for k, v in settings},
+        "sched_fifo_priority": sched_fifo,
+        "link_silent_cycles": cell_data["safety"]["link_silent_cycles"],
         "krc_timeout_cycles": krc_timeout_cycles,
         "load_avg_before": list(os.getloadavg()),
         "started_utc": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -196,7 +245,6 @@ def run_soak(
             "json",
         ],
         ctrl_log,
-        None,
     )
     samples: list[tuple[float, int]] = []
     loads: list[tuple[float, float]] = []
@@ -204,6 +252,7 @@ def run_soak(
         _wait_for(controller, ctrl_log, '"event": "listening"', timeout_s=120.0)
         emulator = _spawn(
             [
+                *(["chrt", "-f", str(sched_fifo)] if sched_fifo else []),
                 sys.executable,
                 "-m",
                 "rsi_emulator",
@@ -221,7 +270,6 @@ def run_soak(
                 "warning",
             ],
             emu_log,
-            None,
         )
         t0 = time.monotonic()
         while emulator.poll() is None:
@@ -297,7 +345,7 @@ def print_result(r: dict[str, Any]) -> None:
             f" mm, peak in the last 10 min {tr['platform_xy_peak_last_10min_mm']} mm"
         )
     c = r["controller"]
-    print(f"  controller final state {c['state']} ({c['cause']}), late {c['late']}")
+    print(f"  controller final state {c['state']} ({c['cause']}), late {c['own_late']}")
     print(f"  load average before {r['load_avg_before']}, after {r['load_avg_after']}")
 
 
@@ -311,7 +359,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--warmup-s", type=float, default=60.0, help="RSS start is taken after this")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "soak.json")
     ap.add_argument("--work", type=Path, default=None, help="keep the run's files here")
-    ap.add_argument("--link-silent-cycles", type=int, default=80)
+    ap.add_argument(
+        "--link-silent-cycles", type=int, default=None, help="default: the default cell's"
+    )
     ap.add_argument(
         "--reanalyse",
         action="store_true",
@@ -320,6 +370,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--mode", default="ff+fb", choices=("ff", "fb", "ff+fb"), help="controller")
     ap.add_argument(
         "--krc-timeout-cycles", type=int, default=None, help="the KRCs' Timeout (default: 100)"
+    )
+    ap.add_argument(
+        "--sched-fifo",
+        type=int,
+        default=0,
+        metavar="PRIO",
+        help="run the service and the emulator under SCHED_FIFO at PRIO (needs CAP_SYS_NICE)",
+    )
+    ap.add_argument(
+        "--set",
+        dest="settings",
+        type=parse_setting,
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="change one setting of the copied cell (repeatable; VALUE is YAML)",
     )
     args = ap.parse_args(argv)
     motion = args.motion_s if args.motion_s is not None else args.duration / 2
@@ -343,6 +409,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.link_silent_cycles,
             args.krc_timeout_cycles,
             args.mode,
+            args.settings,
+            args.sched_fifo,
         )
     except BenchError as exc:
         print(f"soak: {exc}", file=sys.stderr)
