@@ -1,10 +1,11 @@
 """What the KRC's drives do with the setpoints they are given: the servo model of the cell.
 
 A KRC applies a correction at the end of the interpolation cycle it answers; the drives see that
-setpoint ``delay_cycles`` cycles later, fine-interpolated linearly across the cycle, and follow
+setpoint ``delay_cycles`` cycles after the next one, fine-interpolated linearly across the cycle
+(a reply to cycle k is the drives' target over cycle k + 1 + delay_cycles), and follow
 it through a position loop of time constant ``lag_s``, within the arm's rated velocity and
 acceleration. The actual axes (AIPos) therefore trail the commanded ones by about
-``v (delay_cycles * cycle + lag)``, more where a drive is at its acceleration limit (a cycle
+``v ((1 + delay_cycles) cycle + lag)``, more where a drive is at its acceleration limit (a cycle
 the KRC did not apply is a velocity step the drives take at that limit). :class:`ServoTracker`
 runs that model on the setpoints the service believes the KRC applied and predicts the next
 AIPos: a reading far from the prediction means the KRC did not apply what it was sent.
@@ -44,7 +45,7 @@ class ServoTracker:
     def __init__(self, model: ServoModel, q0: ArrayLike) -> None:
         self.model = model
         q = np.array(q0, dtype=float)
-        n = model.delay_cycles + 2
+        n = model.delay_cycles + 3
         self._setpoints: deque[FloatArray] = deque([q.copy() for _ in range(n)], maxlen=n)
         self.q = q.copy()  # predicted actual axes at the next packet
         self.qd = np.zeros_like(q)
@@ -55,8 +56,10 @@ class ServoTracker:
         """One KRC cycle ended with ``setpoint`` in force; returns the predicted next AIPos."""
         m = self.model
         self._setpoints.append(np.array(setpoint, dtype=float))
-        older = self._setpoints[-2 - m.delay_cycles]
-        newer = self._setpoints[-1 - m.delay_cycles]
+        # The cycle that just ended moved the drives towards the setpoint adopted 1 + delay
+        # cycles before it ended (the newest, adopted now, is theirs 1 + delay cycles later).
+        older = self._setpoints[-3 - m.delay_cycles]
+        newer = self._setpoints[-2 - m.delay_cycles]
         h = m.cycle_s / SUBSTEPS
         gain = 1.0 / (m.lag_s + h)
         q, qd = self.q, self.qd
