@@ -70,7 +70,8 @@ class MasterWatch:
         if braking is None:
             braking = self._braking = copy.deepcopy(tracker)
             model = braking.model
-            lead = model.delay_cycles + math.ceil(model.lag_s / model.cycle_s)
+            # A setpoint sent now is the drives' target 1 + delay cycles on, reached a lag later.
+            lead = 1 + model.delay_cycles + math.ceil(model.lag_s / model.cycle_s)
             for _ in range(missed - 1 + lead):
                 braking.advance(setpoint)
             self._braked_cycles = missed - 1
