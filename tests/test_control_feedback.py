@@ -224,3 +224,38 @@ def test_qp_combination_leaves_no_more_momentum_than_clipping_the_sum(model):
         assert cost["qp"] <= cost["sum"] * (1 + 1e-6) + 10.0  # + the kinetic energy term
         strictly_better += cost["qp"] < 0.99 * cost["sum"]
     assert strictly_better >= 5
+
+
+def test_a_held_camera_sample_is_not_integrated_once_its_successor_is_overdue(model):
+    """The tracker stops: its last sample stays 'valid' until the camera's stale time (300 ms)
+    declares it lost, but the zero-order hold must not integrate it for all of that time (it
+    used to, about four frames' worth of one old velocity, which the platform then got back as
+    a push when the feedback ramped out)."""
+    cell = dataclasses.replace(
+        CELL,
+        controller=dataclasses.replace(
+            CELL.controller, mode="fb", feedback_leak_per_s=0.0, feedback_frame_integration=False
+        ),
+    )
+    assert cell.camera.stale_after_s > 2 * cell.camera.period_s
+    comp = Compensator(cell, model)
+    q_master, q_slave = np.array(cell.master.start_pose), np.array(cell.slave.start_pose)
+    comp.reset(q_slave)
+    v = np.array([0.004, -0.003, 0.002])
+    qd, momenta, ages = np.zeros(6), [], []
+    for k in range(int(cell.camera.stale_after_s / DT)):  # still inside the stale time
+        age = k * DT
+        est = dataclasses.replace(estimate(v), age_s=age, frame_count=1, frame_dt_s=0.08)
+        cmd = comp.step(SlaveInputs(q_master, np.zeros(6), q_slave, qd, est), DT)
+        q_slave, qd = q_slave + cmd.increment, cmd.qd
+        momenta.append(comp.feedback.momentum.copy())
+        ages.append(age)
+    momenta_a, ages_a = np.array(momenta), np.array(ages)
+    hold = 1.5 * cell.camera.period_s
+    # Held for a frame and a half: integrated every cycle, as the zero-order hold does ...
+    held = momenta_a[ages_a <= hold]
+    np.testing.assert_allclose(held[-1], np.array(cell.controller.kd) * v * DT * len(held))
+    # ... and not a cycle longer, however long the camera takes to be declared lost.
+    np.testing.assert_array_equal(
+        momenta_a[ages_a > hold], np.broadcast_to(held[-1], (int(np.sum(ages_a > hold)), 3))
+    )

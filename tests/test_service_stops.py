@@ -54,9 +54,17 @@ def test_master_link_loss_the_slave_compensates_its_braking(tmp_path: Path):
 
 
 @pytest.mark.slow
-def test_camera_loss_ramps_the_feedback_out_without_a_kick(tmp_path: Path):
-    result, fig = run_path(tmp_path, PATHS["camera_lost"])
+@pytest.mark.parametrize("seed", [3, 4])
+def test_camera_loss_ramps_the_feedback_out_without_a_kick(tmp_path: Path, seed: int):
+    result, fig = run_path(tmp_path, PATHS["camera_lost"], seed=seed)
     assert _states(result)[:2] == ["running", "degraded"]
-    # The task goes on under feedforward alone: nothing damps the platform any more, so what
-    # the rest of the stroke puts into it stays (see docs/reliability.md); no kick at the loss.
-    assert fig["ratio"] <= 3.5, fig
+    # The task goes on under feedforward alone and nothing damps the platform any more, so it
+    # keeps the sway it had. The feedback gives back its momentum over longer than the sway
+    # periods and stops integrating the tracker's last sample once the next one is overdue:
+    # before, a 1 s ramp and a 300 ms hold of that sample kicked the sway to 2.3-2.6x.
+    assert fig["ratio"] <= 2.0, fig
+    _, rows = read_recording(result.recording)
+    slave = rows[rows["link"] == LINKS.index("slave")]
+    degraded = slave[slave["state"] == "degraded"]
+    fb = np.abs(degraded["qd_feedback"]).max(axis=1)
+    assert fb[: int(2.0 / 0.012)].min() > 0.0, "the feedback ramps out over more than 2 s"

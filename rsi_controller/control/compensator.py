@@ -59,6 +59,12 @@ FloatArray = NDArray[np.float64]
 #: Unmet momentum (N s or N m s) below this counts as cancelled, on top of a relative part.
 UNMET_ABS_TOL = 1e-6
 UNMET_REL_TOL = 1e-6
+#: Without per-frame integration the feedback integrates the newest camera sample every cycle
+#: (zero-order hold), but not once its successor is overdue by half a camera period: a frame is
+#: then missing, and a tracker that has gone away is only declared lost after the camera's
+#: stale time (300 ms), by which time the hold would have put about four frames' worth of one
+#: old velocity into the feedback momentum, which the platform then gets back as a push.
+HELD_SAMPLE_MAX_PERIODS = 1.5
 
 _ROWS = np.array(CONSTRAINED_ROWS)
 
@@ -131,6 +137,7 @@ class Compensator:
         "model",
         "limits",
         "_q",
+        "_max_hold_s",
         "_zero3",
         "_zero6",
         "uses_ff",
@@ -153,6 +160,7 @@ class Compensator:
             ctl.variant, ctl.slack_weight, ctl.rotation_weight, closed_form_first=closed_form_first
         )
         self.feedback = PassivityFeedback(ctl.kd, ctl.feedback_leak_per_s, ctl.anti_windup)
+        self._max_hold_s = HELD_SAMPLE_MAX_PERIODS * cell.camera.period_s
         self._q = self.model.neutral_q(np.zeros(6), np.zeros(6))
         self._unmet_last: FloatArray | None = None
         self._zero3 = np.zeros(3)
@@ -257,8 +265,9 @@ class Compensator:
             valid = est is not None and est.valid
             by_frame = valid and self.cell.controller.feedback_frame_integration
             extra = self._observe(est, valid) if self.observer is not None else None
+            held_too_long = not by_frame and est is not None and est.age_s > self._max_hold_s
             p_fb = self.feedback.step(
-                est.velocity if est is not None and valid else None,
+                est.velocity if est is not None and valid and not held_too_long else None,
                 dt,
                 inputs.feedback_gain_scale,
                 self._unmet_last,

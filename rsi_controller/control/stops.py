@@ -71,9 +71,27 @@ STOP_SLACK_CYCLES = 100
 #: before it ramps out, so the stop does not leave the platform swinging with what the task had
 #: put into it ...
 STOP_SETTLE_S = 2.0
-#: ... and then ramps out over this long: noise-driven sway scales with the feedback gain, so a
-#: slow ramp leaves the free platform with less energy than switching the damping off.
+#: ... and then ramps out over this long (in a stop, and whenever the camera is lost). Ramping
+#: the gain out unwinds the feedback momentum p_fb: the slave hands it back to the platform.
+#: Handed back over a time T, a sway mode of period P takes |sin(x) / x|, x = pi T / P, of the
+#: kick an instant hand-back would give: 0.87 of it over 1 s for the 3.5 s sway, 0.12 over 4 s
+#: (and nearly nothing of the 2 s yaw). Noise-driven sway also scales with the gain, so a slow
+#: ramp leaves the free platform with less energy than switching the damping off.
 STOP_FEEDBACK_RAMP_S = 4.0
+#: The feedback comes back in over this long: its integrator starts from zero, so there is
+#: nothing to give back and the damping returns within a sway period.
+FEEDBACK_RAMP_IN_S = 1.0
+
+
+def ramp_feedback(scale: float, target: float, dt: float, stopping: bool) -> float:
+    """The feedback's gain scale one cycle on towards ``target`` (0 or 1).
+
+    Out (camera lost, or a stop's settling over) always over STOP_FEEDBACK_RAMP_S; in over
+    FEEDBACK_RAMP_IN_S, except in a stop, which does everything slowly.
+    """
+    if target > scale:
+        return min(target, scale + dt / (STOP_FEEDBACK_RAMP_S if stopping else FEEDBACK_RAMP_IN_S))
+    return max(target, scale - dt / STOP_FEEDBACK_RAMP_S)
 
 
 @dataclass
@@ -103,10 +121,12 @@ class StopPlan:
 
 
 __all__ = [
+    "FEEDBACK_RAMP_IN_S",
     "STOP_FEEDBACK_RAMP_S",
     "STOP_SETTLE_S",
     "STOP_SLACK_CYCLES",
     "StopPlan",
     "braking_state",
     "ramp_cycles_for_slave",
+    "ramp_feedback",
 ]

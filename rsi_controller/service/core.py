@@ -21,7 +21,7 @@ from rsi_controller.config import CellConfig, LinkConfig
 from rsi_controller.control.compensator import Compensator, SlaveCommand, SlaveInputs
 from rsi_controller.control.estimator import PlatformEstimator
 from rsi_controller.control.preconditions import start_pose_problem
-from rsi_controller.control.stops import STOP_FEEDBACK_RAMP_S, StopPlan
+from rsi_controller.control.stops import StopPlan, ramp_feedback
 from rsi_controller.control.task import MasterTask
 from rsi_controller.protocol.camera import CameraCodec, CameraError
 from rsi_controller.protocol.rsi import (
@@ -48,8 +48,6 @@ ZERO6 = (0.0,) * 6
 
 #: After a loss, the camera must stay healthy this long before the feedback comes back.
 CAMERA_BACK_AFTER_S = 0.5
-#: Seconds over which the feedback is ramped out after the camera is lost (and back in).
-FEEDBACK_RAMP_S = 1.0
 #: RSI 2.x opens with one packet that carries only the IPOC. A KRC that keeps sending packets
 #: without any configured SEND element for this many cycles has another SEND list: refused.
 SEND_MISMATCH_GRACE_CYCLES = 50
@@ -492,10 +490,7 @@ class ServiceCore:
         """The feedback's gain scale this cycle: one ramp step towards on or off."""
         allowed = self.safety.feedback_allowed or self._stop_feedback_allowed()
         target = 1.0 if (self.camera_ok and allowed and self.uses_feedback) else 0.0
-        step = dt / (STOP_FEEDBACK_RAMP_S if self.safety.ramping else FEEDBACK_RAMP_S)
-        if target > self.feedback_scale:
-            return min(target, self.feedback_scale + step)
-        return max(target, self.feedback_scale - step)
+        return ramp_feedback(self.feedback_scale, target, dt, self.safety.ramping)
 
     def _slave_step(
         self, ch: Channel, master: MasterState, now_s: float, scale: float, task_t: float | None
