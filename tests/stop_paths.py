@@ -10,6 +10,8 @@ and mid-stroke (the master near its top speed) something ends or changes the ses
   master's (the master's ramp must stretch to what the slave can follow);
 * ``master_link_lost``: the master's link goes silent (its KRC applies nothing more and brakes;
   the slave compensates the braking profile the cell assumes).
+* ``undisturbed``: nothing happens at the stop time; the same window of the running session is
+  the figure's floor (the feedback's noise-driven sway peaks at about twice its RMS by itself).
 
 The figure of merit (:func:`sway_figures`): the platform's horizontal sway in the emulator's
 truth, peak over [stop - 2 s, stop + 8 s] against the RMS over the running part before the stop
@@ -85,6 +87,7 @@ PATHS = {
             faults="  - {kind: silent, link: master, start_s: %(t)s, end_s: 1000}\n",
             cell={"safety": {"link_silent_cycles": 25}},
         ),
+        StopPath("undisturbed"),
     )
 }
 

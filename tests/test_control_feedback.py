@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from rsi_controller.config import default_cell_path, load_cell
 from rsi_controller.control.compensator import Compensator, SlaveInputs
 from rsi_controller.control.estimator import PlatformEstimate
 from rsi_controller.control.feedback import PassivityFeedback
+from rsi_controller.control.stops import ramp_feedback
 from rsi_controller.dynamics import CONSTRAINED_ROWS, CellModel
 
 CELL = load_cell(default_cell_path())
@@ -41,7 +43,10 @@ def run_swing(
     seconds: float,
     initial_velocity: tuple[float, float, float] = (0.05, -0.03, 0.02),
     leak_per_s: float = 0.0,
-) -> np.ndarray:
+    camera_lost_at_s: float | None = None,
+    initial_feedback_momentum: np.ndarray | None = None,
+    with_mass: bool = False,
+) -> Any:
     """Master idle, platform swinging through its rest position; the energy at every cycle.
 
     The swing starts at the rest position with a velocity: Eq. 28 integrates velocity, so the
@@ -53,6 +58,9 @@ def run_swing(
     cycles the slave's momentum is constant and the platform swings freely (exact solution via
     the matrix exponential: energy is conserved there); when a new slave velocity starts, the
     slave's momentum M_pr2' qd changes and the platform takes the opposite impulse (Eq. 4).
+
+    ``camera_lost_at_s``: the tracker stops there; its last sample ages until the camera's
+    stale time declares it lost, and the feedback's gain then ramps out as the service ramps it.
     """
     cell = dataclasses.replace(
         CELL,
@@ -64,6 +72,8 @@ def run_swing(
     q_master = np.array(cell.master.start_pose)
     q_slave = np.array(cell.slave.start_pose)
     comp.reset(q_slave)
+    if initial_feedback_momentum is not None:
+        comp.feedback.momentum[:] = initial_feedback_momentum
     blocks = model.momentum_blocks(model.neutral_q(q_master, q_slave))
     mass = blocks.M_p[np.ix_(ROWS, ROWS)]
     stiffness = np.diag([3600.0, 3600.0, 7000.0])  # ~3.5 s sway, ~2 s yaw with this mass
@@ -76,15 +86,24 @@ def run_swing(
     qd_slave = np.zeros(6)
     p_slave = np.zeros(3)
     energies = []
-    for _ in range(int(seconds / DT)):
+    est, scale = estimate(v), 1.0
+    for k in range(int(seconds / DT)):
         energies.append(0.5 * v @ mass @ v + 0.5 * y @ stiffness @ y)
+        if camera_lost_at_s is None or k * DT < camera_lost_at_s:
+            est = estimate(v)
+        else:
+            age = k * DT - camera_lost_at_s
+            stale = age > cell.camera.stale_after_s
+            est = dataclasses.replace(est, age_s=age, valid=not stale)
+            scale = ramp_feedback(scale, 0.0 if stale else 1.0, DT, stopping=False)
         cmd = comp.step(
             SlaveInputs(
                 q_master=q_master,
                 qd_master=np.zeros(6),
                 q_slave=q_slave,
                 qd_slave_prev=qd_slave,
-                platform=estimate(v),
+                platform=est,
+                feedback_gain_scale=scale,
             ),
             DT,
         )
@@ -93,11 +112,14 @@ def run_swing(
         qd_slave = cmd.qd
         new_blocks = model.momentum_blocks(model.neutral_q(q_master, q_slave))
         p_new = new_blocks.M_pr2[ROWS] @ qd_slave
-        v = v - np.linalg.solve(mass, p_new - p_slave)  # momentum conservation at the step
-        p_slave = p_new
+        p_slave, p_step = p_new, p_new - p_slave
+        held = initial_feedback_momentum is not None and camera_lost_at_s is not None
+        if held and k * DT < camera_lost_at_s:  # type: ignore[operator]
+            continue  # the platform held while the slave takes up the feedback's momentum
+        v = v - np.linalg.solve(mass, p_step)  # momentum conservation at the step
         state = flow @ np.concatenate([y, v])
         y, v = state[:3], state[3:]
-    return np.array(energies)
+    return (np.array(energies), mass) if with_mass else np.array(energies)
 
 
 @pytest.mark.parametrize("combine", ["qp", "sum"])
@@ -259,3 +281,19 @@ def test_a_held_camera_sample_is_not_integrated_once_its_successor_is_overdue(mo
     np.testing.assert_array_equal(
         momenta_a[ages_a > hold], np.broadcast_to(held[-1], (int(np.sum(ages_a > hold)), 3))
     )
+
+
+def test_a_lost_camera_hands_the_feedback_momentum_back_without_a_kick(model):
+    """The camera goes away with the platform at rest but the feedback holding momentum p (the
+    integral of noise and of the last swing). The slave must give p back as the gain ramps
+    out, and the platform takes it: handed back at once, that is a kick of energy
+    p' M^-1 p / 2. Handed back over 1 s (the ramp before), inside a sway period, the swing
+    kept 79 % of that; over the ramp that is longer than the sway periods, 0.05 %."""
+    p0 = np.array([8.0, -6.0, 1.5])  # N s, N s, N m s: a few mm of noise times K_d
+    e, mass = run_swing(
+        model, (1000.0, 1000.0, 300.0), "qp", 8.0, (0.0, 0.0, 0.0), camera_lost_at_s=1.0,
+        initial_feedback_momentum=p0, with_mass=True,
+    )  # fmt: skip
+    kick = 0.5 * p0 @ np.linalg.solve(mass, p0)
+    free = e[int(7.0 / DT) :]  # the gain is out: a free swing
+    assert free.max() <= 0.05 * kick, free.max() / kick
