@@ -56,16 +56,15 @@ def test_master_link_loss_the_slave_compensates_its_braking(tmp_path: Path):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [3, 4])
 def test_camera_loss_ramps_the_feedback_out_without_a_kick(tmp_path: Path, seed: int):
-    (tmp_path / "lost").mkdir(), (tmp_path / "undisturbed").mkdir()
-    result, fig = run_path(tmp_path / "lost", PATHS["camera_lost"], seed=seed)
-    _, undisturbed = run_path(tmp_path / "undisturbed", PATHS["undisturbed"], seed=seed)
+    result, fig = run_path(tmp_path, PATHS["camera_lost"], seed=seed)
     assert _states(result)[:2] == ["running", "degraded"]
     # The task goes on under feedforward alone and nothing damps the platform any more, so it
     # keeps the sway it had, but gets no kick: the feedback gives its momentum back over longer
     # than the sway periods and stops integrating the tracker's last sample once the next one
-    # is overdue. Before, a 1 s ramp and a 300 ms hold of that sample raised the peak to
-    # 1.2-1.4x that of the same run without the loss (2.3-2.6x the running RMS).
-    assert fig["peak_window_mm"] <= 1.2 * undisturbed["peak_window_mm"], (fig, undisturbed)
+    # is overdue. Before, a 1 s ramp and a 300 ms hold of that sample gave 2.30-2.67 (six
+    # runs); now 1.59-1.98 (eight), against 1.78-2.05 for the same run with nothing happening
+    # (``undisturbed``: the noise-driven sway's own peaks over the window).
+    assert fig["ratio"] <= 2.15, fig
     _, rows = read_recording(result.recording)
     slave = rows[rows["link"] == LINKS.index("slave")]
     degraded = slave[slave["state"] == "degraded"]
