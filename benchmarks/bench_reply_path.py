@@ -91,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         for mode, core in cores.items():
             if k % 7 == 0:
                 core.on_camera_datagram(frame(k // 7 + 1, t), t)
+                if mode == "ahead":
+                    core.after_camera()  # as the runtime, for a frame between the cycles
             for name, ipoc0 in (("master", 10_000_000), ("slave", 20_000_000)):
                 data = rob(ipoc0 + DT_MS * (k + 1), q[mode][name])
                 t0 = clock()

@@ -86,6 +86,8 @@ def drive(
             if frame_due and i == k % 2:
                 frame += 1
                 core.on_camera_datagram(camera_frame(frame, t), t)
+                if ahead:
+                    core.after_camera()  # as the runtime, for a frame with no packet waiting
             ipoc[name] += 12
             if name == "slave" and k in faults.lost:
                 delay[name] += 1  # no packet, no reply: the KRC counts the cycle

@@ -165,3 +165,28 @@ def test_a_stall_of_the_service_itself_is_not_silence_of_the_krc(service):
     assert replies(krc) == [1012]
     assert monitor.up, "the KRC sent on time; the wait was the service's"
     assert monitor.window.percentiles()["max"] >= monitor.silent_s * 1e6
+
+
+def test_a_tracking_frame_queued_before_a_krc_packet_is_taken_first(service):
+    svc, krc, cell = service
+    cam = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    cam.bind(("127.0.0.1", 0))
+    frame = (
+        b"fr 7\r\nts 1.000000\r\n6d 1 [1 1.000][1.000 2.000 3.000]"
+        b"[1.000000 0.000000 0.000000 0.000000 1.000000 0.000000 0.000000 0.000000 1.000000]\r\n"
+    )
+    seen: list[str] = []
+    core = svc.core
+    on_camera, on_krc = core.on_camera_datagram, core.on_krc_datagram
+    core.on_camera_datagram = lambda *a: (seen.append("camera"), on_camera(*a))[1]  # type: ignore[method-assign]
+    core.on_krc_datagram = lambda *a: (seen.append("krc"), on_krc(*a))[1]  # type: ignore[method-assign]
+    try:
+        cam.sendto(frame, ("127.0.0.1", cell.camera.listen_port))
+        krc.sendto(krc_packet(1000, cell.slave.start_pose), ("127.0.0.1", cell.slave.listen_port))
+        time.sleep(0.01)  # both queued before the loop reports either socket
+        # The loop may report the KRC socket first: the frame is still handled before it.
+        svc._on_krc_readable("slave")
+    finally:
+        cam.close()
+    assert seen == ["camera", "krc"]
+    assert core.estimator.frames == 1

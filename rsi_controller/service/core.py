@@ -251,7 +251,11 @@ class ServiceCore:
                 np.asarray(frame.rotation).reshape(3, 3),
                 self.krc_clock.now_s,
             )
-            replan_slave(self)  # the new frame changes the slave's command
+
+    def after_camera(self) -> None:
+        """New tracking frames were taken with no KRC packet waiting: the slave's command
+        computed ahead is computed again from them (they change it)."""
+        replan_slave(self)
 
     def tick(self, now_s: float) -> None:
         """Periodic checks between packets: silent links, camera health."""

@@ -214,6 +214,11 @@ class Service:
             self._log("fault_path_error", level="error", where=where, error=repr(again))
 
     def _on_krc_readable(self, name: str) -> None:
+        # A tracking frame that came before this packet is taken first: the command uses the
+        # newest pose, whatever order the loop reports the sockets in (one empty recv when
+        # there is none). The slave's next command is not computed again here, with packets
+        # waiting: its own packet takes the full path, the master's must not wait for it.
+        frames = self._on_camera_readable(replan=False)
         # The links never wait for each other's bookkeeping: a packet already waiting on the
         # other link (both KRCs send at about the same instant) is answered before either
         # link's recording row and next command (computed ahead) are done.
@@ -229,6 +234,11 @@ class Service:
                 self.core.after_reply(n)
             except Exception as exc:
                 self._contain(f"{n} after reply", exc)
+        if frames and self.cell.slave.name not in answered:
+            try:
+                self.core.after_camera()  # the replies are out: now off the reply path
+            except Exception as exc:
+                self._contain("camera after reply", exc)
 
     def _answer_newest(self, name: str) -> bool:
         """Answer the newest queued packet of ``name``, if there is one; True if answered."""
@@ -293,15 +303,22 @@ class Service:
             expected=self.core.channels[name].link.krc_ip,
         )
 
-    def _on_camera_readable(self) -> None:
+    def _on_camera_readable(self, replan: bool = True) -> bool:
+        """Take the queued tracking frames; True if there were any. ``replan``: compute the
+        slave's next command again now (none of its packets is waiting)."""
         assert self.camera_sock is not None
+        taken = False
         try:
             for d in self._drain(
                 self.camera_sock, self.cell.camera.source_ip, self._camera_foreign
             ):
                 self.core.on_camera_datagram(d.data, d.t_read - self.t0)
+                taken = True
+            if taken and replan:
+                self.core.after_camera()
         except Exception as exc:
             self._contain("camera reader", exc)
+        return taken
 
     def _camera_foreign(self, ip: str) -> None:
         self.core.camera_invalid += 1
