@@ -14,6 +14,10 @@ In the same run, to put the numbers in context (same process, same CPU placement
 * ``momentum_blocks`` alone (the Pinocchio part of a step);
 * a bare ``numpy.linalg.solve`` of a 7 x 7 system (the floor of any numpy call sequence);
 * the step with ``closed_form_first=False``: Clarabel's interior point method every cycle;
+* the binding-bounds case: the same task with the slave's velocity and acceleration limits at
+  ``BINDING_FRACTION`` of the arm's, so a bound binds (and momentum is left unmet) in nearly every
+  cycle: the solver runs for real, not the unbounded closed form; and the same case with the
+  active-set shortcut off (Clarabel in every cycle the closed form does not take: its baseline);
 * one Clarabel data update + solve against building a new solver for the same QP (why the
   solver is built once).
 
@@ -54,6 +58,19 @@ from rsi_controller.task_file import load_task
 
 TARGET_MEDIAN_US = 150.0
 TARGET_P99_US = 400.0
+#: Slave velocity and acceleration limits scaled to this in the binding-bounds case.
+BINDING_FRACTION = 0.02
+
+
+def binding_bounds_cell(cell: CellConfig) -> CellConfig:
+    """The cell with the slave's velocity and acceleration limits at ``BINDING_FRACTION``."""
+    sl = cell.limits.slave
+    slave = dataclasses.replace(
+        sl,
+        velocity=tuple(v * BINDING_FRACTION for v in sl.velocity),
+        acceleration=tuple(a * BINDING_FRACTION for a in sl.acceleration),
+    )
+    return dataclasses.replace(cell, limits=dataclasses.replace(cell.limits, slave=slave))
 
 
 def stats(samples_s: list[float] | np.ndarray) -> dict[str, float]:
@@ -69,15 +86,22 @@ def stats(samples_s: list[float] | np.ndarray) -> dict[str, float]:
 
 
 def run_steps(
-    cell: CellConfig, model: CellModel, task: MasterTask, steps: int, closed_form_first: bool
+    cell: CellConfig,
+    model: CellModel,
+    task: MasterTask,
+    steps: int,
+    closed_form_first: bool,
+    active_set: bool = True,
 ) -> tuple[dict[str, float], dict[str, float]]:
     comp = Compensator(cell, model, closed_form_first=closed_form_first)
+    comp.qp.active_set = active_set
     dt = cell.slave.cycle_s
     q_slave = np.array(cell.slave.start_pose)
     qd_slave = np.zeros(6)
     comp.reset(q_slave)
     t0 = task.rest_s
     samples = np.empty(steps)
+    cpu_samples = np.empty(steps)
     ipm = fallback = saturated = 0
     estimate = None
     warmup = 200
@@ -101,13 +125,15 @@ def run_steps(
         inputs = SlaveInputs(
             q_master=q_m, qd_master=qd_m, q_slave=q_slave, qd_slave_prev=qd_slave, platform=estimate
         )
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.thread_time()
         cmd = comp.step(inputs, dt)
         elapsed = time.perf_counter() - start
+        cpu = time.thread_time() - cpu_start
         q_slave = q_slave + cmd.increment
         qd_slave = cmd.qd
         if k >= 0:
             samples[k] = elapsed
+            cpu_samples[k] = cpu
             d = cmd.diagnostics
             ipm += d.iterations > 0
             fallback += d.fallback
@@ -116,6 +142,9 @@ def run_steps(
         "interior_point_cycles": ipm,
         "fallback_cycles": fallback,
         "saturated_cycles": saturated,
+        # The step's own CPU time (CLOCK_THREAD_CPUTIME_ID): what the step costs without the
+        # time other processes on a shared machine took from it.
+        "cpu_time": stats(cpu_samples),
     }
     return stats(samples), counts
 
@@ -159,6 +188,12 @@ def main() -> int:
 
     step, counts = run_steps(cell, model, task, steps, closed_form_first=True)
     step_ipm, counts_ipm = run_steps(cell, model, task, steps, closed_form_first=False)
+    step_bind, counts_bind = run_steps(
+        binding_bounds_cell(cell), model, task, steps, closed_form_first=True
+    )
+    step_bind_ipm, counts_bind_ipm = run_steps(
+        binding_bounds_cell(cell), model, task, steps, closed_form_first=True, active_set=False
+    )
 
     q = model.neutral_q(np.array(cell.master.start_pose), np.array(cell.slave.start_pose))
     blocks_only = time_calls(lambda: model.momentum_blocks(q), steps)
@@ -207,12 +242,21 @@ def main() -> int:
         "steps": steps,
         "compensator_step": {**step, **counts},
         "compensator_step_clarabel_every_cycle": {**step_ipm, **counts_ipm},
+        "compensator_step_binding_bounds": {
+            **step_bind,
+            **counts_bind,
+            "slave_limit_fraction": BINDING_FRACTION,
+        },
+        "compensator_step_binding_bounds_without_active_set": {**step_bind_ipm, **counts_bind_ipm},
         "baseline_momentum_blocks": blocks_only,
         "baseline_numpy_solve_7x7": numpy_solve,
         "clarabel_update_and_solve_bounded": update_solve,
         "clarabel_rebuild_and_solve_bounded": rebuild_solve,
         "targets": {"median_us": TARGET_MEDIAN_US, "p99_us": TARGET_P99_US},
-        "meets_targets": step["median_us"] <= TARGET_MEDIAN_US and step["p99_us"] <= TARGET_P99_US,
+        "meets_targets": all(
+            s["median_us"] <= TARGET_MEDIAN_US and s["p99_us"] <= TARGET_P99_US
+            for s in (step, step_bind)
+        ),
     }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -238,6 +282,18 @@ def main() -> int:
         line("step, Clarabel every cycle", step_ipm)
         + f"  [{counts_ipm['interior_point_cycles']} IPM cycles]"
     )
+    print(
+        line(f"binding-bounds step (slave limits {BINDING_FRACTION:.0%})", step_bind)
+        + f"  [{counts_bind['interior_point_cycles']} IPM cycles, "
+        f"{counts_bind['saturated_cycles']} saturated]"
+    )
+    print(line("binding-bounds step, its CPU time", counts_bind["cpu_time"]))
+    print(
+        line("binding-bounds step, active set off", step_bind_ipm)
+        + f"  [{counts_bind_ipm['interior_point_cycles']} IPM cycles]"
+    )
+    print(line("binding-bounds, active set off, CPU time", counts_bind_ipm["cpu_time"]))
+    print(line("step (closed form ...), its CPU time", counts["cpu_time"]))
     print(line("baseline: momentum_blocks", blocks_only))
     print(line("baseline: numpy.linalg.solve 7x7", numpy_solve))
     print(line("Clarabel update + solve (bounds active)", update_solve))

@@ -100,7 +100,8 @@ def test_equality_met_exactly_when_a_bound_binds_but_cancellation_is_still_possi
     else:
         lo[j] = 0.5 * free[j]
     result = qp.solve(inertia, coupling, target, box(lo, hi))
-    assert result.ok and result.status == "Solved"  # the interior point path ran
+    # A bound binds: the active-set shortcut or the interior point method, not the closed form.
+    assert result.ok and result.status in ("ActiveSet", "Solved")
     assert j in result.active_bounds
     assert lo[j] - 1e-7 <= result.qd[j] <= hi[j] + 1e-7
     # Still feasible (null space left): the L1 slack is exactly inactive.

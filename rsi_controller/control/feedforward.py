@@ -22,8 +22,15 @@ Variants: the slave velocity is ``qd2 = S z`` with a fixed selection matrix ``S`
 
 Most cycles of a feasible task bind no bound; then the QP's optimum is the closed-form KKT point
 (checked for optimality: inside the box, multipliers below the slack weights) and the interior
-point solve is skipped (``closed_form_first``, status ``ClosedForm``).  Any binding bound sends the
-cycle to Clarabel.  ``closed_form_first=False`` solves every cycle with Clarabel.
+point solve is skipped (``closed_form_first``, status ``ClosedForm``).  When a bound binds, the
+active sets that were optimal in the last few cycles (which bounds bind, which momentum rows are
+left unmet and on which side) are tried next, then corrections of them, each one small
+equality-constrained KKT solve checked against the full optimality conditions of the convex QP
+(``control/qp_active_set.py``, status ``ActiveSet``).  A point passing the check *is* the QP's
+unique optimum (H is positive definite, the KKT conditions are sufficient), so this only saves
+time; anything else goes to Clarabel, whose answer is remembered for the next cycle.
+``MomentumQp.active_set = False`` leaves every such cycle to Clarabel (the benchmark's baseline);
+``closed_form_first=False`` solves every cycle with Clarabel.
 
 The QP keeps the momentum equality soft so it is feasible in every cycle.  Variables
 ``x = (z, s+, s-)`` with ``s+, s- >= 0``::
@@ -53,11 +60,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from rsi_controller.config import Variant
 from rsi_controller.control.limits import CycleBounds
+from rsi_controller.control.qp_active_set import ActiveSetSolver, small_solve
 
 FloatArray = NDArray[np.float64]
 
 #: Clarabel statuses whose solution is used; anything else -> the caller's fallback.
-ACCEPTED_STATUSES = frozenset({"Solved", "AlmostSolved", "ClosedForm"})
+ACCEPTED_STATUSES = frozenset({"Solved", "AlmostSolved", "ClosedForm", "ActiveSet"})
 #: A joint counts as "at a bound" within this distance of it (rad/s).
 ACTIVE_BOUND_TOL = 1e-6
 
@@ -187,6 +195,7 @@ class MomentumQp:
         self._slack_weight_list: list[float] = self.slack_weights.tolist()
         # Joints whose rate the variables move; the others are structurally zero.
         self.bounded_joints = np.flatnonzero(np.any(self.selection != 0.0, axis=1))
+        self._bounded_set = frozenset(self.bounded_joints.tolist())
         nb = self.bounded_joints.size
         self._joint5_slot = (
             int(np.flatnonzero(self.bounded_joints == 4)[0]) if variant == "decoupled" else -1
@@ -243,6 +252,12 @@ class MomentumQp:
         self._kkt = np.zeros((n + 3, n + 3))
         self._kkt_rhs = np.zeros(n + 3)
         self._kkt_rhs2 = np.zeros((n + 3, 2))
+        #: Verified optimum from recent cycles' active sets when a bound binds (False: the
+        #: interior point method decides every cycle the closed form does not).
+        self.active_set = True
+        self._active = ActiveSetSolver(
+            self.selection[self.bounded_joints], self.slack_weights, self._joint5_slot
+        )
 
     def _new_solver(self) -> clarabel.DefaultSolver:
         """A Clarabel solver for the current data (used once; the benchmark times rebuilding)."""
@@ -276,7 +291,7 @@ class MomentumQp:
         rhs = self._kkt_rhs
         rhs[self.n :] = momentum
         try:
-            z = np.linalg.solve(self._kkt, rhs)[: self.n]
+            z = small_solve(self._kkt, rhs)[: self.n]
         except np.linalg.LinAlgError:
             return np.zeros(6)
         qd = self.selection @ z
@@ -299,9 +314,22 @@ class MomentumQp:
         self.set_model(m_r2, m_pr2_rows)
         lower, upper = self._variable_box(bounds)
         if self.closed_form_first:
-            shortcut = self._closed_form(target, lower, upper, t0, share)
-            if shortcut is not None:
-                return shortcut
+            active = self._active
+            # The closed form is the active set "nothing binds": tried first unless another
+            # active set was optimal in the last cycle.
+            free_first = not self.active_set or active.recent() in (None, active.free)
+            if free_first:
+                shortcut = self._closed_form(target, lower, upper, t0, share)
+                if shortcut is not None:
+                    active.remember(active.free)
+                    return shortcut
+            if self.active_set:
+                found = active.solve(
+                    self._h, self._coupling, target, lower, upper, skip_free=free_first
+                )
+                if found is not None:
+                    active.remember(found[1])
+                    return self._result(found[0], m_pr2_rows, target, bounds, t0, share)
         self._p_data[:] = self._h[self._p_rows, self._p_cols]
         self._a_data[self._a_eq_pos] = self._coupling.ravel()[self._b_flat_idx]
         nb = self._nb
@@ -323,16 +351,25 @@ class MomentumQp:
         if status not in ACCEPTED_STATUSES or z.shape != (self.n,) or not np.all(np.isfinite(z)):
             ok = False
             z = np.zeros(self.n)
+        elif self.closed_form_first and self.active_set:
+            self._active.remember(self._active.guess_of(z, self._coupling, target, lower, upper))
+        return self._result(z, m_pr2_rows, target, bounds, t0, share, status, iterations, ok)
+
+    def _result(
+        self, z: FloatArray, m_pr2_rows: FloatArray, target: FloatArray, bounds: CycleBounds,
+        t0: float, share: FloatArray | None, status: str = "ActiveSet", iterations: int = 0,
+        ok: bool = True,
+    ) -> QpResult:  # fmt: skip
         qd = self.selection @ z
         unmet = np.asarray(target, dtype=float) - m_pr2_rows @ qd
+        # Six joints: a float loop, cheaper than numpy's per-call cost.
         active = tuple(
-            int(j)
-            for j in np.flatnonzero(
-                (qd <= bounds.lower + ACTIVE_BOUND_TOL) | (qd >= bounds.upper - ACTIVE_BOUND_TOL)
+            j
+            for j, (v, lo, hi) in enumerate(
+                zip(qd.tolist(), bounds.lower.tolist(), bounds.upper.tolist(), strict=True)
             )
-            if j in self.bounded_joints
+            if (v <= lo + ACTIVE_BOUND_TOL or v >= hi - ACTIVE_BOUND_TOL) and j in self._bounded_set
         )
-        share_qd = self.min_energy(share) if share is not None else None
         return QpResult(
             qd=qd,
             ok=ok,
@@ -341,7 +378,7 @@ class MomentumQp:
             iterations=iterations,
             solve_time_s=time.perf_counter() - t0,
             active_bounds=active,
-            share_qd=share_qd,
+            share_qd=self.min_energy(share) if share is not None else None,
         )
 
     def _closed_form(
@@ -368,7 +405,7 @@ class MomentumQp:
             rhs[n:, 0] = target
             rhs[n:, 1] = share
         try:
-            sol = np.linalg.solve(self._kkt, rhs)
+            sol = small_solve(self._kkt, rhs)
         except np.linalg.LinAlgError:
             return None
         main = sol if share is None else sol[:, 0]
