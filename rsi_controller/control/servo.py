@@ -46,36 +46,65 @@ class ServoTracker:
         self.model = model
         q = np.array(q0, dtype=float)
         n = model.delay_cycles + 3
-        self._setpoints: deque[FloatArray] = deque([q.copy() for _ in range(n)], maxlen=n)
-        self.q = q.copy()  # predicted actual axes at the next packet
-        self.qd = np.zeros_like(q)
-        self._vmax = np.asarray(model.velocity_limit, dtype=float)
-        self._amax = np.asarray(model.acceleration_limit, dtype=float)
+        self._setpoints: deque[list[float]] = deque([q.tolist() for _ in range(n)], maxlen=n)
+        self._q: list[float] = q.tolist()  # predicted actual axes at the next packet
+        self._qd: list[float] = [0.0] * q.size
+        self._vmax: list[float] = [float(v) for v in model.velocity_limit]
+        self._amax: list[float] = [float(a) for a in model.acceleration_limit]
+        if len(self._vmax) != q.size or len(self._amax) != q.size:
+            raise ValueError(f"servo model limits for {q.size} axes expected, got {model!r}")
+        self._fractions = [i / SUBSTEPS for i in range(1, SUBSTEPS + 1)]
+
+    @property
+    def q(self) -> FloatArray:
+        """Predicted actual axes at the next packet (rad)."""
+        return np.array(self._q)
+
+    @property
+    def qd(self) -> FloatArray:
+        """Their predicted velocity (rad/s)."""
+        return np.array(self._qd)
 
     def advance(self, setpoint: ArrayLike) -> FloatArray:
-        """One KRC cycle ended with ``setpoint`` in force; returns the predicted next AIPos."""
+        """One KRC cycle ended with ``setpoint`` in force; returns the predicted next AIPos.
+
+        Plain floats, axis by axis: six axes and six substeps are hundreds of tiny operations,
+        several times cheaper than as many numpy calls (this runs for every packet of a
+        streamed arm).  The arithmetic is the array form's, in the same order."""
         m = self.model
-        self._setpoints.append(np.array(setpoint, dtype=float))
+        self._setpoints.append(np.asarray(setpoint, dtype=float).tolist())
         # The cycle that just ended moved the drives towards the setpoint adopted 1 + delay
         # cycles before it ended (the newest, adopted now, is theirs 1 + delay cycles later).
         older = self._setpoints[-3 - m.delay_cycles]
         newer = self._setpoints[-2 - m.delay_cycles]
         h = m.cycle_s / SUBSTEPS
         gain = 1.0 / (m.lag_s + h)
-        q, qd = self.q, self.qd
-        vmax, amax = self._vmax, self._amax
-        for i in range(1, SUBSTEPS + 1):
-            target = older + (newer - older) * (i / SUBSTEPS)
-            v_want = np.clip((target - q) * gain, -vmax, vmax)
-            qd1 = np.clip(qd + np.clip((v_want - qd) / h, -amax, amax) * h, -vmax, vmax)
-            q = q + 0.5 * (qd + qd1) * h
-            qd = qd1
-        self.q, self.qd = q, qd
-        return q
+        fractions = self._fractions
+        q_out, qd_out = self._q, self._qd
+        for j, (o, d, vm, am) in enumerate(
+            zip(older, [n - o for n, o in zip(newer, older, strict=True)], self._vmax, self._amax,
+                strict=True)
+        ):  # fmt: skip
+            q, qd = q_out[j], qd_out[j]
+            for f in fractions:
+                # np.clip(x, lo, hi) = min(max(x, lo), hi), NaN passing through.
+                v = ((o + d * f) - q) * gain
+                v = -vm if v < -vm else v
+                v = vm if v > vm else v
+                a = (v - qd) / h
+                a = -am if a < -am else a
+                a = am if a > am else a
+                qd1 = qd + a * h
+                qd1 = -vm if qd1 < -vm else qd1
+                qd1 = vm if qd1 > vm else qd1
+                q = q + 0.5 * (qd + qd1) * h
+                qd = qd1
+            q_out[j], qd_out[j] = q, qd
+        return np.array(q_out)
 
     def lead(self, q_cmd: ArrayLike) -> FloatArray:
         """How far the commanded axes are ahead of the predicted actual ones (what lag explains)."""
-        lead: FloatArray = np.asarray(q_cmd, dtype=float) - self.q
+        lead: FloatArray = np.asarray(q_cmd, dtype=float) - np.array(self._q)
         return lead
 
 
