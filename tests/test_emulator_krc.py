@@ -427,6 +427,55 @@ def test_servo_follows_with_delay_lag_and_limits() -> None:
     assert lag == pytest.approx(expected, rel=0.05)
 
 
+def _array_drive_step(krc: KrcCore, dt: float, q0, qd0, elapsed: float):  # type: ignore[no-untyped-def]
+    """The drives' step written with arrays: the definition the plain-float loop reproduces."""
+    servo = krc.settings.servo
+    vmax, amax = np.array(servo.velocity_limit), np.array(servo.acceleration_limit)
+    if krc._halted:
+        qdd = np.minimum(np.maximum(-qd0 / dt, -amax), amax)
+    else:
+        elapsed += dt
+        frac = min(1.0, elapsed / krc.cycle_s)
+        older = krc._setpoints[-2 - servo.delay_cycles]
+        newer = krc._setpoints[-1 - servo.delay_cycles]
+        target = older + (newer - older) * frac
+        v_target = np.minimum(np.maximum((target - q0) * (1.0 / (servo.lag_s + dt)), -vmax), vmax)
+        qdd = np.minimum(np.maximum((v_target - qd0) * (1.0 / dt), -amax), amax)
+    qd1 = np.minimum(np.maximum(qd0 + qdd * dt, -vmax), vmax)
+    qdd = (qd1 - qd0) * (1.0 / dt)
+    return q0 + qd0 * dt + (0.5 * dt * dt) * qdd, qd1, qdd, elapsed
+
+
+@pytest.mark.parametrize("steps", [1, 2, 6])
+def test_the_drives_step_as_their_array_form_bit_for_bit(steps: int) -> None:
+    settings = KrcSettings(
+        name="s",
+        ipoc_start=0,
+        servo=ServoSettings(
+            delay_cycles=1, lag_s=0.012, velocity_limit=(1.0,) * 6, acceleration_limit=(5.0,) * 6
+        ),
+    )
+    krc = KrcCore(settings, files(timeout=1000), START, lambda q: (0.0,) * 6)
+    rng = np.random.default_rng(steps)
+    dt = krc.cycle_s / (2 * steps)
+    for k in range(120):
+        big = k % 30 == 10  # now and then a step the limits cut
+        cycle(krc, ak=tuple(rng.normal(0, 2.0 if big else 0.05, 6)))
+        if k == 100:
+            krc._halted = True  # the ramp stop of a break-off
+        for _ in range(2):
+            q, qd, elapsed = krc.q_actual.copy(), krc.qd_actual.copy(), krc._cycle_elapsed
+            for _ in range(steps):
+                q, qd, qdd, elapsed = _array_drive_step(krc, dt, q, qd, elapsed)
+            q_start, qd_start = krc.q_actual.copy(), krc.qd_actual.copy()
+            q0, qd0, mean_qdd = krc.servo_advance(dt, steps)
+            assert np.array_equal(q0, q_start) and np.array_equal(qd0, qd_start)
+            assert np.array_equal(krc.q_actual, q) and np.array_equal(krc.qd_actual, qd)
+            want = qdd if steps == 1 else (qd - qd_start) * (1.0 / (steps * dt))
+            assert np.array_equal(mean_qdd, want)
+            assert krc._cycle_elapsed == elapsed
+
+
 # ---------------------------------------------------------------------------- deployed files
 
 

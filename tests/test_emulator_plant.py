@@ -86,13 +86,24 @@ def _arm_motion(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return ARMS_Q + amp * np.sin(w * t), amp * w * np.cos(w * t), -amp * w * w * np.sin(w * t)
 
 
-@pytest.mark.parametrize("hold", ["stage", "substep"])
-def test_momentum_is_conserved_by_arm_motion_without_cables_and_gravity(hold: str) -> None:
+@pytest.mark.parametrize(
+    ("hold", "substep_s"),
+    [("stage", 0.002), ("substep", 0.002), ("substep", PlantOptions().substep_s)],
+)
+def test_momentum_is_conserved_by_arm_motion_without_cables_and_gravity(
+    hold: str, substep_s: float
+) -> None:
     plant = Plant(
         CELL.model,
         QM,
         QS,
-        PlantOptions(cables=False, gravity=False, structural_damping=False, mass_matrix=hold),
+        PlantOptions(
+            cables=False,
+            gravity=False,
+            structural_damping=False,
+            mass_matrix=hold,
+            substep_s=substep_s,
+        ),
     )
     q, qd, _ = _arm_motion(0.0)
     plant.q[7:], plant.v[6:] = q, qd
@@ -101,7 +112,7 @@ def test_momentum_is_conserved_by_arm_motion_without_cables_and_gravity(hold: st
     # The momentum the arms alone would carry if the platform were held: the scale of the test.
     arm_only = plant.cell.total_momentum(plant.q, np.concatenate([np.zeros(6), qd]))
     scale = float(np.abs(arm_only).max())
-    for i in range(2000):
+    for i in range(round(4.0 / dt)):
         t = i * dt
         q, qd, _ = _arm_motion(t)
         _, _, qdd_mid = _arm_motion(t + dt / 2)

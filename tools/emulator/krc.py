@@ -163,6 +163,8 @@ class KrcCore:
         self._cycle_elapsed = 0.0
         self._vmax = np.array(servo.velocity_limit, dtype=float)
         self._amax = np.array(servo.acceleration_limit, dtype=float)
+        self._vmax_list: list[float] = self._vmax.tolist()
+        self._amax_list: list[float] = self._amax.tolist()
         self._halted = False
 
     # ------------------------------------------------------------------ cycle
@@ -355,30 +357,64 @@ class KrcCore:
 
     # ------------------------------------------------------------------ servo
 
+    def servo_advance(self, dt: float, steps: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``steps`` drive steps of ``dt``: (q, qd) at the start and the mean acceleration (the
+        velocity change over all of them: the impulse the arm gives the platform)."""
+        q0, qd0 = self.q_actual, self.qd_actual
+        qdd = self._drive(dt, steps)
+        if steps > 1:
+            qdd = (self.qd_actual - qd0) * (1.0 / (steps * dt))
+        return q0, qd0, qdd
+
     def servo_step(self, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Advance the drives by dt; returns (q, qd) at the step's START and its acceleration."""
         q0, qd0 = self.q_actual, self.qd_actual
-        vmax, amax = self._vmax, self._amax
-        if self._halted:
-            # Ramp stop: the velocity goes to zero at the drives' acceleration limit.
-            qdd = np.minimum(np.maximum(-qd0 / dt, -amax), amax)
-        else:
-            servo = self.settings.servo
-            self._cycle_elapsed += dt
-            frac = min(1.0, self._cycle_elapsed / self.cycle_s)
-            # The setpoint adopted d cycles ago, fine-interpolated from the one before it.
-            older = self._setpoints[-2 - servo.delay_cycles]
-            newer = self._setpoints[-1 - servo.delay_cycles]
-            target = older + (newer - older) * frac
-            v_target = np.minimum(
-                np.maximum((target - q0) * (1.0 / (servo.lag_s + dt)), -vmax), vmax
-            )
-            qdd = np.minimum(np.maximum((v_target - qd0) * (1.0 / dt), -amax), amax)
-        qd1 = np.minimum(np.maximum(qd0 + qdd * dt, -vmax), vmax)
-        qdd = (qd1 - qd0) * (1.0 / dt)
-        self.q_actual = q0 + qd0 * dt + (0.5 * dt * dt) * qdd
-        self.qd_actual = qd1
-        return q0, qd0, qdd
+        return q0, qd0, self._drive(dt, 1)
+
+    def _drive(self, dt: float, steps: int) -> FloatArray:
+        """``steps`` steps of the drives' model; returns the last step's acceleration.
+
+        Plain floats, axis by axis (six axes: far cheaper than numpy on six-element arrays, and
+        this runs several times per cycle for each arm); ``lo if x < lo else x`` passes NaN
+        through as ``np.maximum`` does."""
+        servo = self.settings.servo
+        q_l, qd_l = self.q_actual.tolist(), self.qd_actual.tolist()
+        vmax_l, amax_l = self._vmax_list, self._amax_list
+        inv_dt = 1.0 / dt
+        half_dt2 = 0.5 * dt * dt
+        qdd_l = [0.0] * len(q_l)
+        for _ in range(steps):
+            if self._halted:
+                targets = None
+            else:
+                self._cycle_elapsed += dt
+                frac = min(1.0, self._cycle_elapsed / self.cycle_s)
+                # The setpoint adopted d cycles ago, fine-interpolated from the one before it.
+                older = self._setpoints[-2 - servo.delay_cycles].tolist()
+                newer = self._setpoints[-1 - servo.delay_cycles].tolist()
+                targets = [o + (n - o) * frac for o, n in zip(older, newer, strict=True)]
+            gain = 1.0 / (servo.lag_s + dt)
+            for j, (q0, qd0, vm, am) in enumerate(zip(q_l, qd_l, vmax_l, amax_l, strict=True)):
+                if targets is None:
+                    # Ramp stop: the velocity goes to zero at the drives' acceleration limit.
+                    a = -qd0 / dt
+                else:
+                    v = (targets[j] - q0) * gain
+                    v = -vm if v < -vm else v
+                    v = vm if v > vm else v
+                    a = (v - qd0) * inv_dt
+                a = -am if a < -am else a
+                a = am if a > am else a
+                qd1 = qd0 + a * dt
+                qd1 = -vm if qd1 < -vm else qd1
+                qd1 = vm if qd1 > vm else qd1
+                a = (qd1 - qd0) * inv_dt
+                q_l[j] = q0 + qd0 * dt + half_dt2 * a
+                qd_l[j] = qd1
+                qdd_l[j] = a
+        self.q_actual = np.array(q_l)
+        self.qd_actual = np.array(qd_l)
+        return np.array(qdd_l)
 
     def summary(self) -> dict[str, object]:
         lat = np.array(self.latencies_s) * 1e6

@@ -9,13 +9,19 @@
   at the origin, arms at their start poses) is the static equilibrium.
 * Structural damping (ModelConfig.structural_damping) acts on the platform twist in
   inertial axes: it gives the slow natural decay of the swing.
-* Integration: fixed-step RK4 on the platform state, 2 ms by default (6 steps per 12 ms
-  cycle). The stiffest mode is the platform's tilt on the cables at ~17 Hz (bounce ~12 Hz at
-  2.2e6 N/m and 1525 kg): omega * h = 0.22, far inside RK4's stability limit (2.8), with a
-  numerical damping of that mode of ~1e-6 per step. Measured against a 0.5 ms reference
-  over 20 s with both arms moving (sway up to 130 mm): 1 ms steps differ by 0.008 mm and
-  0.002 mrad yaw, 2 ms by 0.024 mm and 0.005 mrad, 4 ms by 0.056 mm - far below the camera
-  noise - at ~100 us per step, so 2 ms halves the cost of 1 ms. The arms'
+* Integration: fixed-step RK4 on the platform state, 4 ms by default (3 steps per 12 ms
+  cycle, one per 4 ms cycle). The stiffest mode is the platform's tilt on the cables at
+  ~17 Hz (bounce ~12 Hz at 2.2e6 N/m and 1525 kg): omega * h = 0.43, far inside RK4's
+  stability limit (2.8), with a numerical damping of that mode of ~4e-5 per step. Measured
+  against a 0.5 ms reference over 20 s with both arms moving (sway up to 130 mm): 1 ms steps
+  differ by 0.008 mm and 0.002 mrad yaw, 2 ms by 0.024 mm and 0.005 mrad, 4 ms by 0.056 mm -
+  far below the camera noise - at ~100 us per step. On the demo's recorded arm motion (20 s of
+  car dusting from t = 32 s, with and without compensation) 4 ms steps stay within 0.05 um
+  and 2e-5 mrad of 1 ms steps, at half the cost of 2 ms steps. The drives' model keeps its 2 ms
+  step (``runner.SERVO_STEP_S``); the plant sees each arm's velocity change over its step.
+  Momentum drift of the default hold with the aggressive motion of
+  ``tests/test_emulator_plant.py`` over 4 s: 2.3e-4 of its scale at 2 ms, 4.5e-4 at 4 ms
+  (the mass-matrix hold dominates; the test allows 1e-3). The arms'
   accelerations are held constant over a substep (the servo model produces them per
   substep). The bias (Coriolis, gravity, arm accelerations) is evaluated at every stage;
   the platform block of the mass matrix by default once per substep: in Pinocchio's LOCAL
@@ -103,7 +109,7 @@ def true_model(config: ModelConfig, error: ModelError) -> ModelConfig:
 
 @dataclass(frozen=True)
 class PlantOptions:
-    substep_s: float = 0.002
+    substep_s: float = 0.004
     cables: bool = True
     gravity: bool = True
     structural_damping: bool = True

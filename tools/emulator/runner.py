@@ -26,14 +26,11 @@ import json
 import logging
 import math
 import os
-import re
 import select
 import socket
-import struct
-import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,23 +38,20 @@ import numpy as np
 
 from rsi_controller.config import CellConfig, load_cell
 from rsi_emulator.camera import CameraCore, CameraSettings, quat_from_matrix, rpy_matrix
+from rsi_emulator.channel import Channel, ipoc_of
 from rsi_emulator.inject import Injector
 from rsi_emulator.krc import KrcCore, KrcSettings, ServoSettings, kuka_abc
-from rsi_emulator.krc_files import KrcFiles, load_krc_files
+from rsi_emulator.krc_files import load_krc_files
 from rsi_emulator.plant import ModelError, Plant, PlantOptions, true_model
 from rsi_emulator.program import load_program
-from rsi_emulator.scenario import Fault, Scenario, load_scenario
+from rsi_emulator.scenario import Scenario, load_scenario
 from rsi_emulator.truth import write_truth
 
 log = logging.getLogger("rsi_emulator")
 
-_IPOC = re.compile(rb"<IPOC>\s*([0-9]+)\s*</IPOC>")
-# Kernel receive timestamps (Linux SO_TIMESTAMPNS = SCM_TIMESTAMPNS = 35): the reply's
-# arrival time does not depend on when the loop gets round to reading it (e.g. after the
-# plant's integration), so latencies are what a KRC would see.
-_SO_TIMESTAMPNS = 35 if sys.platform.startswith("linux") else None
 SPIN_S = 0.0002
-LOCKSTEP_CAMERA_GRACE_S = 0.001
+#: The KRC drives' model (servo delay, lag, limits) steps at this, or at the plant's step if finer.
+SERVO_STEP_S = 0.002
 REPLY_CODES = {"ok": 0, "late": 1, "invalid": 2, "none": 3}
 
 
@@ -106,138 +100,6 @@ def _json_default(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return obj.item()
     return str(obj)
-
-
-@dataclass(order=True)
-class _Timed:
-    release: float
-    seq: int
-    kind: str = field(compare=False)  # "send" (from_krc) or "deliver" (to_krc)
-    data: bytes = field(compare=False)
-    emitted_at: float = field(compare=False, default=0.0)
-
-
-class _Channel:
-    """One KRC's UDP path with the fault schedule applied in both directions."""
-
-    def __init__(
-        self,
-        name: str,
-        core: KrcCore,
-        files: KrcFiles,
-        faults: tuple[Fault, ...],
-        rng: np.random.Generator,
-        bind_host: str,
-    ) -> None:
-        self.name = name
-        self.core = core
-        self.dest = (files.ethernet.ip_number, files.ethernet.port)
-        self.faults = [
-            f for f in faults if f.kind in ("loss", "delay", "duplicate", "reorder", "silent")
-        ]
-        self.rng = rng
-        self.bind_host = bind_host
-        self.sock: socket.socket | None = None
-        self.timers: list[_Timed] = []
-        self._seq = 0
-        self._stash: dict[str, bytes | None] = {"from_krc": None, "to_krc": None}
-        self.counts: dict[str, int] = {}
-        self.sent_times: dict[int, float] = {}  # IPOC -> emulated send time (lockstep)
-
-    def open(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 16)
-        try:
-            self.sock.bind((self.bind_host, 0))
-        except OSError:
-            self.sock.bind(("", 0))
-        self.sock.setblocking(False)
-        self.kernel_stamps = False
-        if _SO_TIMESTAMPNS is not None:
-            try:
-                self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-                self.kernel_stamps = True
-            except OSError:
-                pass
-
-    def recv(self, clock_offset_ns: int, t0_ns: int) -> tuple[bytes, float] | None:
-        """One datagram and its arrival time (s, on the emulator's perf_counter scale), or None."""
-        assert self.sock is not None
-        try:
-            if self.kernel_stamps:
-                data, anc, _flags, _addr = self.sock.recvmsg(65536, 64)
-                for level, kind, payload in anc:
-                    if (
-                        level == socket.SOL_SOCKET
-                        and kind == _SO_TIMESTAMPNS
-                        and len(payload) >= 16
-                    ):
-                        sec, nsec = struct.unpack("qq", payload[:16])
-                        return data, (sec * 1_000_000_000 + nsec - clock_offset_ns - t0_ns) * 1e-9
-                return data, (time.perf_counter_ns() - t0_ns) * 1e-9
-            data = self.sock.recv(65536)
-            return data, (time.perf_counter_ns() - t0_ns) * 1e-9
-        except (BlockingIOError, InterruptedError):
-            return None
-        except OSError:
-            self._count("recv_error")
-            return None
-
-    def close(self) -> None:
-        if self.sock is not None:
-            self.sock.close()
-            self.sock = None
-
-    def _count(self, what: str) -> None:
-        self.counts[what] = self.counts.get(what, 0) + 1
-
-    def _active(self, t: float, direction: str) -> list[Fault]:
-        return [f for f in self.faults if f.active(t) and f.applies(self.name, direction)]
-
-    def route(self, direction: str, data: bytes, t: float) -> list[tuple[float, bytes]]:
-        """Faults applied to one datagram: (release time, datagram) pairs, possibly none."""
-        faults = self._active(t, direction)
-        release = t
-        copies = 1
-        for f in faults:
-            if f.kind == "silent":
-                self._count(f"silent_{direction}")
-                return []
-            if f.kind == "loss" and self.rng.random() < f.probability:
-                self._count(f"loss_{direction}")
-                return []
-        for f in faults:
-            if f.kind == "delay" and self.rng.random() < f.probability:
-                release = max(release, t + f.delay_s)
-                self._count(f"delay_{direction}")
-            elif f.kind == "duplicate" and self.rng.random() < f.probability:
-                copies = 2
-                self._count(f"duplicate_{direction}")
-        out = [(release, data)] * copies
-        reorder = any(f.kind == "reorder" and self.rng.random() < f.probability for f in faults)
-        stashed = self._stash[direction]
-        if reorder and stashed is None:
-            # Held back and released right after the next datagram of this direction.
-            self._stash[direction] = data
-            self._count(f"reorder_{direction}")
-            return out[1:]
-        if stashed is not None:
-            self._stash[direction] = None
-            out.append((release, stashed))
-        return out
-
-    def schedule(self, kind: str, items: list[tuple[float, bytes]], emitted_at: float) -> None:
-        for release, data in items:
-            self._seq += 1
-            heapq.heappush(self.timers, _Timed(release, self._seq, kind, data, emitted_at))
-
-    def next_timer(self) -> float:
-        return self.timers[0].release if self.timers else math.inf
-
-
-def _ipoc_of(data: bytes) -> int | None:
-    m = _IPOC.search(data)
-    return int(m.group(1)) if m else None
 
 
 class Emulator:
@@ -309,7 +171,7 @@ class Emulator:
             np.concatenate([sc.initial_velocity, sc.initial_rate]),
         )
         self.cores: dict[str, KrcCore] = {}
-        self.channels: dict[str, _Channel] = {}
+        self.channels: dict[str, Channel] = {}
         for i, (role, link) in enumerate((("master", cell_cfg.master), ("slave", cell_cfg.slave))):
             files = load_krc_files(cell_cfg, role, (krc_dirs or {}).get(role))
             if sc.timeout_cycles is not None:
@@ -350,7 +212,7 @@ class Emulator:
                 program if role == "master" else None,
             )
             self.cores[role] = core
-            self.channels[role] = _Channel(
+            self.channels[role] = Channel(
                 role, core, files, sc.faults, np.random.default_rng(seeds[1 + i]), link.krc_ip
             )
         cam = cell_cfg.camera
@@ -383,6 +245,9 @@ class Emulator:
         self.reply_deadline_s = min(sc.reply_deadline_s or self.cycle_s, self.cycle_s)
         self.substeps = max(1, round(self.cycle_s / self.plant.options.substep_s))
         self.dt = self.cycle_s / self.substeps
+        # The drives keep their fine step; a longer plant step sees their velocity change.
+        self.servo_steps = max(1, round(self.dt / SERVO_STEP_S))
+        self.servo_dt = self.dt / self.servo_steps
         self.camera_counts: dict[str, int] = {"sent": 0, "lost": 0, "delayed": 0}
         self._rec: dict[str, list[Any]] = {}
         self.plant_cpu_s = 0.0
@@ -487,6 +352,7 @@ class Emulator:
         t_next = t_k + self.cycle_s
         deadline = t_k + self.reply_deadline_s
         realtime = self.mode == "realtime"
+        wall_k = time.perf_counter()
         for f in self.scenario.faults:
             if f.kind == "krc_restart" and t_k <= f.start_s < t_next:
                 for role, core in self.cores.items():
@@ -519,10 +385,13 @@ class Emulator:
             self._wait_until(deadline, cam_sock)
         else:
             self._lockstep_wait(t_k, deadline, expected)
-            # Frames due by the next cycle go out while the controller is idle, with a grace
-            # period so it has read them before the next packets come (determinism).
-            if self._send_camera(t_next, cam_sock):
-                time.sleep(LOCKSTEP_CAMERA_GRACE_S)
+            if any(c.silent(t_k) for c in self.channels.values()):
+                # The sensor PC notices a silent link on its wall clock, as in a real cell: those
+                # cycles pass in real time, not as fast as the other link answers.
+                time.sleep(max(0.0, wall_k + self.cycle_s - time.perf_counter()))
+            # Frames due by the next cycle go out now, before the next packets: a sensor PC that
+            # reads its camera socket before a KRC packet (rsi-controller does) sees them first.
+            self._send_camera(t_next, cam_sock)
         outcomes = {role: core.end_cycle() for role, core in self.cores.items()}
         self._pending_record = (t_k, state_row, outcomes)
 
@@ -543,10 +412,10 @@ class Emulator:
                     ch.core.on_datagram(item.data, now)
         self._send_camera(now, cam_sock)
 
-    def _send(self, ch: _Channel, data: bytes) -> None:
+    def _send(self, ch: Channel, data: bytes) -> None:
         assert ch.sock is not None
         # Stamped before sendto: on loopback the reply can be queued before sendto returns.
-        ch.core.mark_sent(_ipoc_of(data), self._now())
+        ch.core.mark_sent(ipoc_of(data), self._now())
         try:
             ch.sock.sendto(data, ch.dest)
         except OSError as exc:  # e.g. ECONNREFUSED reported from an earlier ICMP
@@ -593,7 +462,7 @@ class Emulator:
             while ch.timers and ch.timers[0].release < deadline + 1e-12:
                 item = heapq.heappop(ch.timers)
                 if item.kind == "send":
-                    ipoc = _ipoc_of(item.data)
+                    ipoc = ipoc_of(item.data)
                     self._send(ch, item.data)
                     if ipoc is not None and not ch.core.files.ethernet.only_send:
                         expected[ch.name].add(ipoc)
@@ -619,13 +488,13 @@ class Emulator:
             for ch in self.channels.values():
                 ch.sent_times = {i: t for i, t in ch.sent_times.items() if t > t_k - 1.0}
 
-    def _lockstep_read(self, ch: _Channel, deadline: float, expected: dict[str, set[int]]) -> None:
+    def _lockstep_read(self, ch: Channel, deadline: float, expected: dict[str, set[int]]) -> None:
         while True:
             got = ch.recv(self._clock_offset_ns, self._t0_ns)
             if got is None:
                 return
             data, t_wall = got
-            ipoc = _ipoc_of(data)
+            ipoc = ipoc_of(data)
             pending = expected[ch.name]
             if ipoc in pending:
                 # Answering the newest packet settles the older ones: a sensor PC that catches
@@ -673,8 +542,8 @@ class Emulator:
                     frozen=frozen,
                     extra_latency_s=extra,
                 )
-            qm, qdm, qddm = master.servo_step(dt)
-            qs, qds, qdds = slave.servo_step(dt)
+            qm, qdm, qddm = master.servo_advance(self.servo_dt, self.servo_steps)
+            qs, qds, qdds = slave.servo_advance(self.servo_dt, self.servo_steps)
             plant.step(
                 np.concatenate([qm, qs]),
                 np.concatenate([qdm, qds]),

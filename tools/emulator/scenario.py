@@ -18,7 +18,7 @@ Format (every key optional; units in the key names; see ``scenarios/*.yaml``)::
       timeout_cycles: null           # override the deployed Timeout (tests)
       first_packet_ipoc_only: false  # RSI 2.x: the first packet holds only <IPOC>
     plant:
-      substep_ms: 2.0                # fixed RK4 step; must divide the cycle (1.0 for reference runs)
+      substep_ms: 4.0                # fixed RK4 step; must divide the cycle (1.0 for reference runs)
       run_on_after_rsi: false        # keep the platform (and the truth record) going once both
                                      # KRCs ended RSI, to the duration: how a stop settles
       mass_matrix: substep           # stage | substep | cycle (see plant.py for the error of each)
@@ -148,7 +148,7 @@ class Scenario:
     lockstep_timeout_s: float = 1.0
     timeout_cycles: int | None = None
     first_packet_ipoc_only: bool = False
-    plant_substep_s: float = 0.002
+    plant_substep_s: float = 0.004
     plant_mass_matrix: str = "substep"
     plant_run_on_after_rsi: bool = False
     servo_delay_cycles: int = 1
@@ -379,7 +379,7 @@ def parse_scenario(data: Any, source: str = "<scenario>", base: Path | None = No
         lockstep_timeout_s=krc.num("lockstep_timeout_ms", 1000.0, 1.0, 600000.0, scale=1e-3) or 1.0,
         timeout_cycles=krc.integer("timeout_cycles", None, 1, 100000),
         first_packet_ipoc_only=krc.flag("first_packet_ipoc_only", False),
-        plant_substep_s=plant.num("substep_ms", 2.0, 0.1, 12.0, scale=1e-3) or 0.002,
+        plant_substep_s=plant.num("substep_ms", 4.0, 0.1, 12.0, scale=1e-3) or 0.004,
         plant_mass_matrix=plant.choice("mass_matrix", "substep", ("stage", "substep", "cycle"))
         or "substep",
         plant_run_on_after_rsi=plant.flag("run_on_after_rsi", False),
