@@ -56,7 +56,7 @@ KKT_DUAL_REL_TOL = 1e-9
 #: machine epsilons, what a backward stable solve of these <= 10 row systems leaves.
 ROUNDING = 16 * float(np.finfo(float).eps)
 #: Guesses evaluated per cycle before giving up (the remembered ones and corrections).
-EVALUATIONS = 8
+EVALUATIONS = 4
 #: Active sets remembered from recent cycles (most recent first).
 MEMORY = 4
 #: Guesses whose index arrays are kept (a task visits a few dozen active sets).
