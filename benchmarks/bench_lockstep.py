@@ -1,0 +1,145 @@
+"""Lockstep simulation speed: the demo's runs (controller + emulator over loopback UDP).
+
+Run from the repository root:
+
+    python3 benchmarks/bench_lockstep.py [--duration 40] [--repeats 1]
+                                         [--out benchmarks/results/lockstep.json]
+
+Each run is the demo's (the default cell and the demo scenario, controller mode ``none`` and
+``ff+fb``, ``--duration`` emulated seconds from t = 0) through ``service.session.run_session``,
+as ``rsi-controller demo`` runs it. Reported per run:
+
+* ``realtime_factor``: emulated seconds per wall second of the emulator's own run (its summary's
+  ``wall_s``, from its first packet to its last, without its start-up) and of the whole session
+  (``session_realtime_factor``, start-up included, what the demo prints);
+* the CPU seconds of the controller (this process) and of the emulator (the child) per emulated
+  second, and ``cpu_bound_factor`` = emulated seconds / (controller + emulator CPU seconds): the
+  two take turns in lockstep, so on an idle machine the wall time approaches their CPU sum plus
+  the hand-over latencies; on a shared machine the wall time also holds other processes' turns,
+  the CPU time does not;
+* the plant's own CPU time, from the emulator's summary.
+
+The figures of a shared machine are noisy; the load average is recorded with each run. To
+compare two trees, run the same script with each tree's Python (``/path/to/tree/.venv/bin/python
+benchmarks/bench_lockstep.py``): the script imports the ``rsi_controller`` of the interpreter
+that runs it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+
+import rsi_controller  # noqa: E402
+from rsi_controller.config import default_cell_path, load_cell  # noqa: E402
+from rsi_controller.experiments.demo import DEMO_SCENARIO  # noqa: E402
+from rsi_controller.experiments.lab import with_controller  # noqa: E402
+from rsi_controller.experiments.ports import cell_on_free_ports  # noqa: E402
+from rsi_controller.service.session import RunSpec, run_session  # noqa: E402
+
+
+def _cpu(who: int) -> float:
+    usage = resource.getrusage(who)
+    return usage.ru_utime + usage.ru_stime
+
+
+def one_run(mode: str, duration_s: float, out_dir: Path) -> dict[str, Any]:
+    cell = cell_on_free_ports(load_cell(default_cell_path()), out_dir)
+    if mode != cell.controller.mode:
+        cell = with_controller(cell, mode=mode)
+    spec = RunSpec(
+        name=mode, cell=cell, out_dir=out_dir, duration_s=duration_s, scenario=DEMO_SCENARIO
+    )
+    load = os.getloadavg()[0]
+    self0, child0 = _cpu(resource.RUSAGE_SELF), _cpu(resource.RUSAGE_CHILDREN)
+    result = run_session(spec)
+    cpu_controller = _cpu(resource.RUSAGE_SELF) - self0
+    cpu_emulator = _cpu(resource.RUSAGE_CHILDREN) - child0
+    emulated = float(result.emulator.get("duration_s", duration_s))
+    emulator_wall = float(result.emulator.get("wall_s", result.wall_s))
+    return {
+        "mode": mode,
+        "emulated_s": emulated,
+        "cycles": result.emulator.get("cycles"),
+        "emulator_wall_s": round(emulator_wall, 3),
+        "session_wall_s": round(result.wall_s, 3),
+        "realtime_factor": round(emulated / emulator_wall, 2),
+        "session_realtime_factor": round(emulated / result.wall_s, 2),
+        "controller_cpu_s": round(cpu_controller, 3),
+        "emulator_cpu_s": round(cpu_emulator, 3),
+        "plant_cpu_s": round(float(result.emulator.get("plant_cpu_s", 0.0)), 3),
+        "cpu_bound_factor": round(emulated / (cpu_controller + cpu_emulator), 2),
+        "controller_cpu_us_per_cycle": round(
+            1e6 * cpu_controller / max(1, int(result.emulator.get("cycles", 1))), 1
+        ),
+        "emulator_cpu_us_per_cycle": round(
+            1e6 * cpu_emulator / max(1, int(result.emulator.get("cycles", 1))), 1
+        ),
+        "final_state": result.controller.get("state"),
+        "loadavg_at_start": round(load, 2),
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=40.0, help="emulated s per run")
+    parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--modes", default="none,ff+fb")
+    parser.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "lockstep.json"))
+    args = parser.parse_args()
+    runs: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="bench-lockstep-") as tmp:
+        for r in range(args.repeats):
+            for mode in args.modes.split(","):
+                run = one_run(mode, args.duration, Path(tmp) / f"{mode}-{r}")
+                runs.append(run)
+                print(
+                    f"  {mode:<6s} {run['emulated_s']:5.1f} s emulated: realtime x"
+                    f"{run['realtime_factor']:5.2f} (session x{run['session_realtime_factor']:5.2f}"
+                    f"), CPU controller {run['controller_cpu_us_per_cycle']:6.1f} us/cycle, "
+                    f"emulator {run['emulator_cpu_us_per_cycle']:6.1f} us/cycle (plant "
+                    f"{run['plant_cpu_s']:.2f} s), CPU-bound x{run['cpu_bound_factor']:5.2f}; "
+                    f"load {run['loadavg_at_start']:.2f}",
+                    flush=True,
+                )
+    summary = {
+        key: statistics.median(r[key] for r in runs)
+        for key in ("realtime_factor", "session_realtime_factor", "cpu_bound_factor")
+    }
+    result = {
+        "command": " ".join([sys.executable, *sys.argv]),
+        "tree": str(Path(rsi_controller.__file__).resolve().parent.parent),
+        "when_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "machine": {
+            "cpus": os.cpu_count(),
+            "affinity": sorted(os.sched_getaffinity(0)),
+            "loadavg_at_end": os.getloadavg(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+        },
+        "runs": runs,
+        "median": summary,
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(
+        f"median realtime x{summary['realtime_factor']:.2f}, CPU-bound "
+        f"x{summary['cpu_bound_factor']:.2f}; saved {out}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
