@@ -12,6 +12,7 @@ import numpy as np
 
 from rsi_controller.control.compensator import Compensator
 from rsi_controller.control.feedforward import MomentumQp
+from rsi_controller.control.qp_active_set import ActiveSetSolver
 from rsi_controller.dynamics import CellModel
 
 #: Clarabel's objects (their module reads "builtins"): its workspace, settings and cones.
@@ -24,6 +25,11 @@ CLARABEL_TYPES = frozenset(
 #: interior-point solver's as the last solve (perhaps one taken ahead) left them.
 QP_BUFFERS = frozenset(("_p_data", "_a_data", "_b", "_h", "_coupling", "_kkt", "_kkt_rhs",
                         "_kkt_rhs2"))  # fmt: skip
+
+#: The active-set shortcut's per-solve data, written by each solve before it is read, and its
+#: cache of each guess's index arrays (a pure function of the guess).
+ACTIVE_SET_SCRATCH = frozenset(("_a", "_kkt", "_edges", "_kkt_norm", "_lower", "_upper",
+                                "_target", "_point", "_row_price", "_layouts"))  # fmt: skip
 
 
 def _walk(a: Any, b: Any, path: str, seen: set[int], skip_names: frozenset[str]) -> list[str]:
@@ -56,6 +62,8 @@ def _walk(a: Any, b: Any, path: str, seen: set[int], skip_names: frozenset[str])
         skip = {"revision", "_changes", "solve_time_s"} | skip_names
         if isinstance(a, MomentumQp):
             skip |= QP_BUFFERS
+        if isinstance(a, ActiveSetSolver):
+            skip |= ACTIVE_SET_SCRATCH
         if isinstance(a, Compensator):
             skip.add("_q")  # the model's configuration, both arms written before each use
         return [

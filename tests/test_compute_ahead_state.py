@@ -104,7 +104,7 @@ def test_a_step_taken_ahead_and_put_back_leaves_no_trace(model, stroke, combine)
     q = np.array(cell.slave.start_pose, dtype=float)
     qd = np.zeros(6)
     cycles = math.floor(stroke.duration_s / DT) + 200  # the strokes, then at rest again
-    seen = {"homing": 0, "observer": 0, "held": 0, "preview": 0, "interior_point": 0}
+    seen = {"homing": 0, "observer": 0, "held": 0, "preview": 0, "bound_binds": 0}
     for k in range(cycles):
         t = k * DT
         q_m, qd_m, _ = stroke.sample(t)
@@ -128,7 +128,8 @@ def test_a_step_taken_ahead_and_put_back_leaves_no_trace(model, stroke, combine)
         seen["observer"] += int(observer.initialised)
         seen["held"] += int(plain.feedback._held_frame is not None)
         seen["preview"] += int(want.diagnostics.preview)
-        seen["interior_point"] += int(want.diagnostics.iterations > 0)
+        # A binding bound: the active-set shortcut (its memory is step state) or Clarabel.
+        seen["bound_binds"] += int(want.diagnostics.status in ("ActiveSet", "Solved"))
     # Each feature did its work in this run, so the comparison covered its state.
     assert all(n > 20 for n in seen.values()), seen
 

@@ -17,6 +17,10 @@ from rsi_controller.task_file import load_task
 
 CELL = load_cell(default_cell_path())
 VARIANTS = ("full", "decoupled", "3joint")
+#: How close to the tightly converged reference (rad/s): the shortcuts' rounding, and the
+#: controller's own Clarabel at its default tolerances.
+SHORTCUT_ATOL = 1e-7
+CLARABEL_ATOL = 2e-4
 
 
 def reference_qp(variant: str, slack_weight: float, rotation_weight: float) -> MomentumQp:
@@ -74,9 +78,12 @@ def test_the_compensator_along_the_task_with_binding_bounds_matches_clarabel(
             want = plain.solve(m_r2, m_pr2_rows, target, bounds, share=share)
         statuses[got.status] += 1
         assert got.ok and want.ok, (got.status, want.status)
-        np.testing.assert_allclose(got.qd, want.qd, atol=2e-5, rtol=0)
+        # The shortcuts are exact to rounding; Clarabel at the controller's tolerances (no
+        # iterative refinement) is off by up to ~5e-5 rad/s on these problems.
+        atol = SHORTCUT_ATOL if got.status in ("ActiveSet", "ClosedForm") else CLARABEL_ATOL
+        np.testing.assert_allclose(got.qd, want.qd, atol=atol, rtol=0)
         scale = 1.0 + float(np.abs(target).max())
-        np.testing.assert_allclose(got.unmet, want.unmet, atol=2e-5 * scale, rtol=0)
+        np.testing.assert_allclose(got.unmet, want.unmet, atol=10 * atol * scale, rtol=0)
         return got
 
     comp.qp.solve = compared  # type: ignore[method-assign]
@@ -128,7 +135,8 @@ def test_random_bounded_problems_match_clarabel(variant):
         want = ref.solve(inertia, coupling, target, bounds)
         statuses[got.status] += 1
         assert got.ok and want.ok
-        np.testing.assert_allclose(got.qd, want.qd, atol=2e-5 * (1 + np.abs(want.qd).max()))
+        atol = SHORTCUT_ATOL if got.status in ("ActiveSet", "ClosedForm") else CLARABEL_ATOL
+        np.testing.assert_allclose(got.qd, want.qd, atol=atol * (1 + np.abs(want.qd).max()))
     assert statuses["ActiveSet"] > 0, statuses
 
 
@@ -185,7 +193,8 @@ def test_a_point_interval_and_a_non_finite_target(variant):
         ref.solve(inertia, coupling, target, point),
     )
     assert got.ok and want.ok
-    np.testing.assert_allclose(got.qd, want.qd, atol=2e-5 * (1 + np.abs(want.qd).max()))
+    atol = SHORTCUT_ATOL if got.status in ("ActiveSet", "ClosedForm") else CLARABEL_ATOL
+    np.testing.assert_allclose(got.qd, want.qd, atol=atol * (1 + np.abs(want.qd).max()))
     bad = qp.solve(inertia, coupling, np.array([np.nan, 0.0, 0.0]), bounds)
     assert not bad.ok and bad.status != "ActiveSet"
 

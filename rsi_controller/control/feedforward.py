@@ -139,10 +139,13 @@ class MomentumQp:
     data update (presolve off, so the pattern Clarabel keeps is the one given here).
     """
 
-    # Nothing carries from one solve to the next (control/carry.py): the buffers are refilled
-    # before each use, and a Clarabel solve starts from the data it is given (no warm start).
-    STEP_STATE: tuple[str, ...] = ()
+    # What carries from one solve to the next (control/carry.py): the active sets recent
+    # cycles found optimal, in ``_active``.  The buffers are refilled before each use, and a
+    # Clarabel solve starts from the data it is given (no warm start).
+    STEP_STATE: tuple[str, ...] = ("_active",)
     NOT_STEP_STATE = (
+        "active_set",
+        "_bounded_set",
         "variant",
         "closed_form_first",
         "selection",

@@ -91,6 +91,28 @@ class _Layout:
 class ActiveSetSolver:
     """Verified active-set solves of one variant's QP (see the module docstring)."""
 
+    # Carried from cycle to cycle (control/carry.py): the recent optimal active sets.  The
+    # layouts are a cache of what each guess's index arrays are; the per-solve data is written
+    # by ``solve`` before anything reads it.
+    STEP_STATE = ("_memory",)
+    NOT_STEP_STATE = (
+        "n",
+        "nb",
+        "_a",
+        "_kkt",
+        "_edges",
+        "_weights",
+        "_dual_tol",
+        "_k5",
+        "_layouts",
+        "_kkt_norm",
+        "_lower",
+        "_upper",
+        "_target",
+        "_point",
+        "_row_price",
+    )
+
     def __init__(self, box_rows: FloatArray, slack_weights: FloatArray, joint5_slot: int) -> None:
         n = box_rows.shape[1]
         nb = box_rows.shape[0]
