@@ -77,6 +77,14 @@ class RobWriter:
                 grouped[name].append((attr, el.tag))
             else:
                 self._plan.append((el.tag, el.tag))
+        # The built-in sources' "TAG:index" keys, split once (the packet is built every cycle).
+        self._sources: dict[str, tuple[str, int]] = {}
+        for _, spec in self._plan:
+            if not isinstance(spec, str):
+                for _, src in spec:
+                    if ":" in src:
+                        tag, idx = src.split(":")
+                        self._sources[src] = (tag, int(idx))
 
     def build(self, state: RobState) -> bytes:
         d = self.decimals
@@ -101,14 +109,11 @@ class RobWriter:
                 continue
             attrs = []
             for attr, src in spec:
-                if ":" in src:
-                    tag, idx = src.split(":")
-                    if tag == "DEF_Delay":
-                        text = str(int(state.delay))
-                    elif tag in sources:
-                        text = _num(sources[tag][int(idx)], d)
-                    else:
-                        text = _num(0.0, d)
+                tag, idx = self._sources.get(src, (None, 0))
+                if tag == "DEF_Delay":
+                    text = str(int(state.delay))
+                elif tag is not None:
+                    text = _num(sources[tag][idx], d) if tag in sources else _num(0.0, d)
                 else:
                     text = _num(self.extra_values.get(src, 0.0), d)
                 attrs.append(f'{attr}="{text}"')
