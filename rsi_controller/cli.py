@@ -81,6 +81,12 @@ def _summary(cell: CellConfig) -> str:
         f"  controller mode={c.mode} variant={c.variant} combine={c.combine} "
         f"Kd={list(c.kd)} anti_windup={c.anti_windup}"
     )
+    ident = c.identification
+    lines.append(
+        f"  identification {'on' if ident.enabled else 'off'}: payloads +-"
+        f"{ident.payload_mass_range:.0%}, com {ident.payload_com_range_m * 1e3:g} mm, links +-"
+        f"{ident.link_mass_range:.0%}, rate {ident.rate_limit_per_s:.0%} of a range per s"
+    )
     lines.append(
         f"  task {cell.task.file} (source={cell.task.source}, rest {cell.task.rest_s:g} s)"
     )
@@ -681,14 +687,15 @@ def build_parser() -> argparse.ArgumentParser:
         "fig8), fig10 (dissipation of an initial swing, two gain sets), "
         "robustness (model error, camera latency, datagram loss), "
         "combine (sum vs joint QP), all (every one + summary.md); beyond the paper, not in "
-        "all: idle (hours at rest, cars in a row), latency (a late camera, the sway observer). "
+        "all: idle (hours at rest, cars in a row), latency (a late camera, the sway observer), "
+        "identify (online identification of the model error). "
         "Writes metrics.json, PNG figures and the recordings.",
     )
     p.add_argument(
         "name",
         choices=[
             *("fig5", "fig7", "fig8", "fig9", "fig10", "robustness", "combine", "all"),
-            *("preview", "idle", "latency"),
+            *("preview", "idle", "latency", "identify"),
         ],
     )
     p.add_argument(

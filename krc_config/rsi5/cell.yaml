@@ -140,6 +140,20 @@ controller:
   feedback_frame_integration: false  # integrate each camera sample over its own span (feedback.py)
   homing_momentum_limit: [0.3, 0.3, 0.1]  # N s, N s, N m s the homing may push the platform with
   observer: false               # sway observer (control/observer.py); needs camera.latency_ms right
+  # Online identification of the payloads and the arms' link masses from the platform's
+  # measured motion, fed into the feedforward (control/identify.py, docs/design.md section 8).
+  identification:
+    enabled: false
+    payload_mass_range: 0.5       # each payload's mass (and inertia) within +-50 % of the cell's
+    payload_com_range_m: 0.05     # each payload's centre of mass within 50 mm of the cell's
+    link_mass_range: 0.1          # each arm link within +-10 % of the arm data
+    camera_noise: [3.0e-4, 3.0e-4, 2.0e-4]  # m, m, rad per camera frame
+    force_noise: [0.1, 0.1, 0.03] # N, N, N m per sqrt(s) the linear sway model leaves out
+    drift_per_s: 0.005            # parameters' random walk, prior standard deviations per s
+    rate_limit_per_s: 0.02        # the feedforward's parameters move at most 2 % of a range per s
+    gate: 16.3                    # chi-square (3 dof, 99.9 %): a frame above is inconsistent
+    min_excitation: 1.0e-4        # share of the prior variance a frame must remove, to be used
+    max_frame_gap_s: 0.3          # a longer camera gap restarts the filters
 
 task:
   file: ../tasks/car_dusting.yaml

@@ -106,6 +106,23 @@ class LimitsConfig:
 
 
 @dataclass(frozen=True)
+class IdentificationConfig:
+    """Online identification of the arms' inertial parameters (control/identify.py)."""
+
+    enabled: bool = False
+    payload_mass_range: float = 0.5  # payload mass (and inertia) within +-50 % of the cell's
+    payload_com_range_m: float = 0.05  # payload centre of mass within 50 mm of the cell's
+    link_mass_range: float = 0.1  # each arm link within +-10 % of the arm data
+    camera_noise: Vec3 = (3e-4, 3e-4, 2e-4)  # m, m, rad per frame
+    force_noise: Vec3 = (0.1, 0.1, 0.03)  # N, N, N m per sqrt(s): what the sway model leaves out
+    drift_per_s: float = 0.005  # random walk of the parameters, in prior standard deviations
+    rate_limit_per_s: float = 0.02  # applied estimate: at most this share of a range per second
+    gate: float = 16.3  # chi-square (3 dof, 99.9 %) above which a frame is inconsistent
+    min_excitation: float = 1e-4  # share of the prior variance a frame must remove, to be used
+    max_frame_gap_s: float = 0.3  # a longer gap between frames restarts the filters
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     mode: ControlMode
     variant: Variant
@@ -128,6 +145,7 @@ class ControllerConfig:
     observer: bool = False
     observer_camera_noise: Vec3 = (3e-4, 3e-4, 2e-4)
     observer_force_noise: Vec3 = (1.0, 1.0, 0.5)
+    identification: IdentificationConfig = field(default_factory=IdentificationConfig)
 
 
 @dataclass(frozen=True)

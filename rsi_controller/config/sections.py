@@ -26,6 +26,7 @@ from rsi_controller.config.schema import (
     CableConfig,
     CameraConfig,
     ControllerConfig,
+    IdentificationConfig,
     LimitsConfig,
     MetricsConfig,
     ModelConfig,
@@ -337,9 +338,39 @@ def _controller(top: _Section) -> ControllerConfig:
         observer_force_noise=sec.get(
             "observer_force_noise", _vec(3, _float(0, 1e6, lo_open=True)), (1.0, 1.0, 0.5)
         ),
+        identification=_identification(sec),
     )
     sec.done()
+    if ctl.identification.enabled and ctl.mode not in ("ff", "ff+fb"):
+        sec.error("identification", "enabled: needs a mode with feedforward (ff or ff+fb)")
     return ctl
+
+
+def _identification(controller: _Section) -> IdentificationConfig:
+    sec = controller.section("identification", required=False)
+    d = IdentificationConfig()
+    out = IdentificationConfig(
+        enabled=sec.get("enabled", _bool, d.enabled),
+        payload_mass_range=sec.get("payload_mass_range", _float(0.0, 0.9), d.payload_mass_range),
+        payload_com_range_m=sec.get("payload_com_range_m", _float(0.0, 1.0), d.payload_com_range_m),
+        link_mass_range=sec.get("link_mass_range", _float(0.0, 0.5), d.link_mass_range),
+        camera_noise=sec.get("camera_noise", _vec(3, _float(0, 1, lo_open=True)), d.camera_noise),
+        force_noise=sec.get("force_noise", _vec(3, _float(0, 1e6, lo_open=True)), d.force_noise),
+        drift_per_s=sec.get("drift_per_s", _float(0.0, 1.0), d.drift_per_s),
+        rate_limit_per_s=sec.get(
+            "rate_limit_per_s", _float(0.0, 1.0, lo_open=True), d.rate_limit_per_s
+        ),
+        gate=sec.get("gate", _float(1.0, 1e6), d.gate),
+        min_excitation=sec.get("min_excitation", _float(0.0, 1e6), d.min_excitation),
+        max_frame_gap_s=sec.get("max_frame_gap_s", _float(0.01, 10.0), d.max_frame_gap_s),
+    )
+    sec.done()
+    if (
+        out.enabled
+        and out.payload_mass_range == out.payload_com_range_m == out.link_mass_range == 0
+    ):
+        sec.error("enabled", "no parameter to identify: every range is 0")
+    return out
 
 
 def _task(top: _Section, base: Path) -> TaskConfig:

@@ -41,6 +41,7 @@ from rsi_controller.control.estimator import PlatformEstimate
 from rsi_controller.control.feedback import PassivityFeedback
 from rsi_controller.control.feedforward import MomentumQp, QpResult
 from rsi_controller.control.homing import PostureHoming
+from rsi_controller.control.identify import ModelIdentifier
 from rsi_controller.control.limits import (
     CycleBounds,
     LimitArrays,
@@ -126,9 +127,12 @@ class Compensator:
         "observer",
         "preview",
         "qp",
+        "identifier",
     )
     # _q: the model's configuration, both arms' entries written before each use; revision and
-    # _changes name the state (state/restore keep them).
+    # _changes name the state (state/restore keep them). model: its inertias follow the
+    # identifier's applied estimate (step state), put back by _sync_model; _model_version says
+    # which one they hold.
     NOT_STEP_STATE = (
         "cell",
         "mode",
@@ -144,6 +148,7 @@ class Compensator:
         "uses_fb",
         "revision",
         "_changes",
+        "_model_version",
     )
 
     def __init__(
@@ -188,6 +193,13 @@ class Compensator:
             )
         self._p_arms = np.zeros(3)  # the arms' commanded momentum (x, y, rz), for the observer
         self._observed_frame = -1
+        # Identification (control/identify.py) rewrites the feedforward model's inertias: the
+        # compensator then owns its model, and the identifier keeps the nominal one.
+        self.identifier: ModelIdentifier | None = None
+        if ctl.identification.enabled and self.uses_ff:
+            self.identifier = ModelIdentifier(cell, self.model)
+            self.model = CellModel(cell.model, gravity=True)
+        self._model_version = 0  # the identifier's version the model's inertias hold
         # Names the state: a new number at every step and reset, never used twice; a restored
         # state has the number it had. Equal revisions are equal states (compute ahead).
         self._changes = 0
@@ -201,6 +213,15 @@ class Compensator:
         """Back to a :meth:`state` (it stays usable: restore copies)."""
         carry.restore(self, state.saved)
         self.revision = state.revision
+        self._sync_model()
+
+    def _sync_model(self) -> None:
+        """The feedforward model's inertias to the identifier's applied estimate (after it
+        moved, or after a restore put an older one back)."""
+        ident = self.identifier
+        if ident is not None and ident.version != self._model_version:
+            ident.apply(self.model)
+            self._model_version = ident.version
 
     def _changed(self) -> None:
         self._changes += 1
@@ -220,10 +241,26 @@ class Compensator:
         if self.observer is not None:
             self.observer.reset()
         self._p_arms = np.zeros(3)
+        if self.identifier is not None:
+            self.identifier.reset()
+            self._sync_model()
 
     def step(self, inputs: SlaveInputs, dt: float) -> SlaveCommand:
         """One slave cycle (see the module docstring); limits are checked last."""
         self._changed()
+        ident = self.identifier
+        if ident is None:
+            return self._step(inputs, dt)
+        if ident.observe(inputs.platform):
+            self._sync_model()  # rate-limited: the next blocks move by a small step
+        command = self._step(inputs, dt)
+        ident.record(dt, inputs.q_master, inputs.qd_master, inputs.q_slave, command.qd)
+        return command
+
+    def identification_summary(self) -> dict[str, object] | None:
+        return self.identifier.summary() if self.identifier is not None else None
+
+    def _step(self, inputs: SlaveInputs, dt: float) -> SlaveCommand:
         q_slave = np.asarray(inputs.q_slave, dtype=float)
         qd_prev = np.asarray(inputs.qd_slave_prev, dtype=float)
         bounds = velocity_bounds(q_slave, qd_prev, self.limits, dt)

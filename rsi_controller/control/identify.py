@@ -1,0 +1,436 @@
+"""Online identification of the arms' inertial parameters from the platform's measured motion.
+
+The feedforward cancels the arms' momentum as the model predicts it; what the model gets wrong
+moves the platform, and the camera sees that. With the parameter set of
+``dynamics/regressor.py`` the arms' true momentum in the constrained rows (x, y, yaw) is
+
+    p_arms(t) = p_nominal(t) + H(t) theta          (linear in theta, exactly)
+
+and the whole system's momentum ``P`` in those rows changes only by what the cables and the
+structural damping apply (the linearised sway of ``control/observer.py``):
+
+    y' = M^-1 (P - p_arms),   P' = -K y - C y',   camera: z = y + b + noise
+
+(y: platform sway (x, y, yaw); M the system's sway inertia, K the cables' pendulum stiffness,
+C the damping: ``control.observer.sway_inertia_stiffness``; b where the camera sees the
+equilibrium). Because ``theta`` enters linearly, the sway and the parameters together are one
+linear (time-varying) system, and a Kalman filter on the joint state ``(y, P, b, theta)`` is the
+exact estimator: it uses the camera's poses as they are (no differentiated noise), weighs each
+frame by how much it can say about ``theta`` through the arms' motion since the last one, and
+gives the parameters' covariance with it. The filter lives on the camera's time axis: each frame
+is processed at its capture time (``latency`` plus its age back), with the arms' joint angles and
+commanded rates of that interval (the last second is kept; one servo delay earlier, since that is
+when the drives moved); ``p_nominal`` and ``H`` are evaluated once per frame and interpolated
+in between.
+
+The parameters are a random walk: the prior is the nominal model with the cell's plausible
+ranges (a quarter of the range as one standard deviation), so a combination the task never
+excites stays where the model put it; the covariance grows back towards the prior, never past
+it. Safeguards, each counted in ``summary()``:
+
+* bounds: every parameter is clipped to its range after each update;
+* excitation: when a frame would remove less than ``min_excitation`` of the parameters' prior
+  variance (the master resting, a tiny task), the parameters are held out of its update (a
+  Schmidt "consider" update: the sway is corrected, the parameters and their covariance are not),
+  so noise and unmodelled motion cannot pull them;
+* consistency: a frame whose normalised innovation exceeds ``gate`` (chi-square, 3 degrees of
+  freedom) is not used for the parameters; when more than half of the last ``CONSISTENCY_FRAMES``
+  were inconsistent, the estimator freezes (holds its estimate) until they are consistent again;
+* the camera: an invalid or stale estimate, or a gap between frames longer than
+  ``max_frame_gap_s``, restarts the sway part of the filter (the parameters are kept), and the
+  parameters wait until the sway has settled again.
+
+What the feedforward gets is not the estimate itself but ``applied``: the estimate in the
+combinations the data determined (``determined``: those whose standard deviation the data at
+least halved; the rest stays nominal), followed at most ``rate_limit_per_s`` of each parameter's
+range per second and only once the estimator has used ``MIN_FRAMES`` frames, so the slave's
+command never jumps; the compensator writes it into
+its model's inertias (``MomentumRegressor.apply``: a dozen small assignments, read by the next
+mass matrix). Which combinations the data determined: ``seen_directions``.
+
+Pure: time is the sum of the ``dt`` the caller passes; the caller passes the frames.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import expm
+
+from rsi_controller.config import CellConfig, IdentificationConfig
+from rsi_controller.control.estimator import PlatformEstimate
+from rsi_controller.control.observer import sway_inertia_stiffness
+from rsi_controller.dynamics import CellModel
+from rsi_controller.dynamics.regressor import InertialDirection, MomentumRegressor, parameter_set
+
+FloatArray = NDArray[np.float64]
+
+#: Arm history kept to look up the state at a frame's capture time (s).
+HISTORY_S = 1.0
+#: After a (re)start the sway states settle this long before the parameters use frames (s).
+SETTLE_S = 3.0
+#: Frames used before the applied estimate may move at all.
+MIN_FRAMES = 25
+#: Information (relative to the prior's) a combination needs before the feedforward uses it.
+DETERMINED = 4.0
+#: Window of the consistency check (frames).
+CONSISTENCY_FRAMES = 25
+#: Where the camera sees the equilibrium drifts this much (m, m, rad per sqrt(s)).
+OFFSET_NOISE = (1e-5, 1e-5, 1e-5)
+_NS = 9  # sway states: y, P, b
+
+
+@dataclass(frozen=True)
+class IdentifierState:
+    """What ``restore`` needs to bring the identifier back to this point (compute ahead)."""
+
+    theta: FloatArray
+    covariance: FloatArray
+    applied: FloatArray
+    counters: tuple[int, ...]
+
+
+class ModelIdentifier:
+    """The estimator of the module docstring. Per cycle: ``observe`` (the camera, before the
+    command) then ``record`` (the command); ``applied`` is what the feedforward should use."""
+
+    def __init__(self, cell: CellConfig, nominal: CellModel | None = None) -> None:
+        cfg: IdentificationConfig = cell.controller.identification
+        self.config = cfg
+        nominal = nominal if nominal is not None else CellModel(cell.model)
+        self.directions: tuple[InertialDirection, ...] = parameter_set(
+            cell.model,
+            nominal,
+            cfg.payload_mass_range,
+            cfg.payload_com_range_m,
+            cfg.link_mass_range,
+        )
+        n = self.n = len(self.directions)
+        if n == 0:
+            raise ValueError("identification: no parameter to identify (every range is 0)")
+        self.regressor = MomentumRegressor(nominal, self.directions)
+        self.lower = np.array([d.lower for d in self.directions])
+        self.upper = np.array([d.upper for d in self.directions])
+        self.prior_std = 0.25 * (self.upper - self.lower)
+        self._p0 = np.diag(self.prior_std**2)
+        inertia, stiffness = sway_inertia_stiffness(cell, nominal)
+        m_inv = np.linalg.inv(inertia)
+        damping = np.diag(np.asarray(cell.model.structural_damping)[[0, 1, 5]])
+        z3 = np.zeros((3, 3))
+        # (y, P)' = A (y, P) + B p_arms
+        self._a = np.block([[z3, m_inv], [-np.diag(stiffness), -damping @ m_inv]])
+        self._b = np.vstack([-m_inv, damping @ m_inv])
+        self._discrete: dict[int, tuple[FloatArray, FloatArray]] = {}
+        self._cycle = cell.slave.cycle_s
+        self._servo_delay = cell.safety.servo_delay_cycles * cell.slave.cycle_s + (
+            cell.safety.servo_lag_s
+        )
+        self._latency = cell.camera.latency_s
+        self._r = np.diag(np.asarray(cfg.camera_noise, dtype=float) ** 2)
+        self._force_var = np.asarray(cfg.force_noise, dtype=float) ** 2
+        self._offset_var = np.asarray(OFFSET_NOISE) ** 2
+        self._meas = np.hstack([np.eye(3), z3, np.eye(3), np.zeros((3, n))])
+        self._history = max(8, math.ceil(HISTORY_S / cell.slave.cycle_s) + 2)
+        self._rows = np.zeros((self._history, 25))  # t, q_m, qd_m, q_s, qd_s
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+
+    def _step_matrices(self, h: float) -> tuple[FloatArray, FloatArray]:
+        """(Phi, Gamma) of the sway over ``h`` with the arms' momentum held (zero-order hold)."""
+        key = round(h * 1e4)  # 0.1 ms buckets: sub-steps come in a few lengths
+        hit = self._discrete.get(key)
+        if hit is not None:
+            return hit
+        h_q = key / 1e4
+        aug = np.zeros((9, 9))
+        aug[:6, :6] = self._a * h_q
+        aug[:6, 6:] = self._b * h_q
+        e = expm(aug)
+        out = (e[:6, :6], e[:6, 6:])
+        if len(self._discrete) < 512:
+            self._discrete[key] = out
+        return out
+
+    def reset(self) -> None:
+        """Back to the nominal model (a new RSI session)."""
+        n = self.n
+        self.x = np.zeros(_NS + n)
+        self.cov = np.zeros((_NS + n, _NS + n))
+        self.cov[_NS:, _NS:] = self._p0
+        self.applied = np.zeros(n)
+        self.t = 0.0
+        self._count = 0
+        self.used = 0
+        self.rejected = 0
+        self.low_excitation = 0
+        self.restarts = 0
+        self._recent: list[bool] = []
+        self.frozen = False
+        self.version = 0  # bumped whenever ``applied`` changes
+        self._restart()
+
+    def _restart(self) -> None:
+        """Forget the sway (camera gap, restore); the parameters and their covariance stay."""
+        self._sway_started = False
+        self._last_frame = -1
+        self._last_capture = -math.inf
+        self._settle_until = math.inf
+        self._last_inputs: tuple[FloatArray, FloatArray] | None = None
+        keep = self.cov[_NS:, _NS:].copy()
+        self.cov[:] = 0.0
+        self.cov[_NS:, _NS:] = keep
+
+    @property
+    def theta(self) -> FloatArray:
+        return self.x[_NS:]
+
+    @property
+    def covariance(self) -> FloatArray:
+        return self.cov[_NS:, _NS:]
+
+    # ------------------------------------------------------------------ per cycle
+
+    def record(
+        self,
+        dt: float,
+        q_master: ArrayLike,
+        qd_master: ArrayLike,
+        q_slave: ArrayLike,
+        qd_slave: ArrayLike,
+    ) -> None:
+        """The arms' state and commanded rates of the cycle that just ended; advances time."""
+        if not (dt > 0 and math.isfinite(dt)):
+            return
+        self.t += dt
+        row = np.concatenate(
+            [
+                [self.t],
+                np.ravel(q_master),
+                np.ravel(qd_master),
+                np.ravel(q_slave),
+                np.ravel(qd_slave),
+            ]
+        )
+        if row.shape != (25,) or not math.isfinite(float(row @ row)):
+            self._restart()
+            return
+        self._rows[self._count % self._history] = row
+        self._count += 1
+
+    def _arms_at(self, t: float) -> FloatArray | None:
+        """The recorded row interpolated at time ``t`` (None: outside the kept history)."""
+        n = min(self._count, self._history)
+        if n < 2:
+            return None
+        rows = self._rows[:n]
+        order = np.argsort(rows[:, 0])
+        times = rows[order, 0]
+        if not (times[0] <= t <= times[-1]):
+            return None
+        i = max(int(np.searchsorted(times, t)), 1)
+        a, b = rows[order[i - 1]], rows[order[i]]
+        w = (t - a[0]) / max(b[0] - a[0], 1e-12)
+        return np.asarray(a + w * (b - a))
+
+    def observe(self, est: PlatformEstimate | None) -> bool:
+        """Use the camera's newest frame if it is new; True when ``applied`` changed."""
+        if est is None or not est.valid:
+            if self._sway_started:
+                self.restarts += 1
+            self._restart()
+            return False
+        if est.frame_count == self._last_frame:
+            return False
+        capture = self.t - est.age_s - self._latency
+        arms = self._arms_at(capture - self._servo_delay)
+        # The tracker's own clock spans the frame interval without the arrival jitter; when a
+        # frame was skipped here, only the arrival times span the interval.
+        one_on = est.frame_count == self._last_frame + 1 and est.frame_dt_s > 0.0
+        gap = est.frame_dt_s if one_on else capture - self._last_capture
+        self._last_frame = est.frame_count
+        if arms is None:
+            self._restart()
+            return False
+        z = np.array([est.position[0], est.position[1], est.yaw], dtype=float)
+        p_nom, h = self.regressor.evaluate(arms[1:7], arms[7:13], arms[13:19], arms[19:25])
+        if not math.isfinite(float(z @ z) + float(p_nom @ p_nom) + float(np.sum(h * h))):
+            self._restart()
+            return False
+        if not self._sway_started or gap > self.config.max_frame_gap_s or gap <= 0.0:
+            if self._sway_started:
+                self.restarts += 1
+            self._start_sway(z, p_nom, h, capture)
+            return False
+        self._predict(gap, p_nom, h)
+        self._last_capture = capture
+        self._update(z, use_parameters=capture >= self._settle_until)
+        return self._advance_applied(gap)
+
+    # ------------------------------------------------------------------ the filter
+
+    def _start_sway(self, z: FloatArray, p_nom: FloatArray, h: FloatArray, capture: float) -> None:
+        """At rest where the camera sees it: P carries the arms' momentum, b = the pose."""
+        x = self.x
+        x[0:3] = 0.0
+        x[3:6] = p_nom + h @ self.theta
+        x[6:9] = z
+        sigma = np.sqrt(np.diag(self._r))
+        self.cov[:_NS, :] = 0.0
+        self.cov[:, :_NS] = 0.0
+        self.cov[0:3, 0:3] = np.diag((10.0 * sigma) ** 2)
+        self.cov[3:6, 3:6] = np.diag(np.full(3, 1.0))
+        self.cov[6:9, 6:9] = np.diag((10.0 * sigma) ** 2)
+        self._sway_started = True
+        self._last_capture = capture
+        self._last_inputs = (p_nom, h)
+        self._settle_until = capture + SETTLE_S
+
+    def _predict(self, gap: float, p_nom: FloatArray, h: FloatArray) -> None:
+        """Across the frame interval in cycle-sized sub-steps, the inputs interpolated linearly."""
+        assert self._last_inputs is not None
+        p0, h0 = self._last_inputs
+        steps = max(1, math.ceil(gap / self._cycle - 1e-6))
+        phi, gamma = self._step_matrices(gap / steps)
+        n = self.n
+        theta = self.theta
+        sway = self.x[:6].copy()
+        phi_acc = np.eye(6)
+        sens = np.zeros((6, n))  # d sway / d theta over the interval
+        for j in range(steps):
+            w = (j + 0.5) / steps
+            p_j = p0 + w * (p_nom - p0)
+            h_j = h0 + w * (h - h0)
+            sway = phi @ sway + gamma @ (p_j + h_j @ theta)
+            phi_acc = phi @ phi_acc
+            sens = phi @ sens + gamma @ h_j
+        f = np.eye(_NS + n)
+        f[:6, :6] = phi_acc
+        f[:6, _NS:] = sens
+        self.x[:6] = sway
+        cov = f @ self.cov @ f.T
+        cov[3:6, 3:6] += np.diag(self._force_var * gap)
+        cov[6:9, 6:9] += np.diag(self._offset_var * gap)
+        # Random walk of the parameters: back towards the prior, never past it.
+        p_theta = cov[_NS:, _NS:] + np.diag((self.config.drift_per_s * self.prior_std) ** 2 * gap)
+        cov[_NS:, _NS:] = p_theta
+        scale = np.ones(_NS + n)
+        scale[_NS:] = np.minimum(1.0, np.sqrt(np.diag(self._p0) / np.diag(p_theta)))
+        self.cov = cov * np.outer(scale, scale)
+        self._last_inputs = (p_nom, h)
+
+    def _update(self, z: FloatArray, use_parameters: bool) -> None:
+        cfg = self.config
+        hm = self._meas
+        cov = self.cov
+        innovation = z - hm @ self.x
+        s = hm @ cov @ hm.T + self._r
+        gain = np.linalg.solve(s, hm @ cov).T
+        nis = float(innovation @ np.linalg.solve(s, innovation))
+        consistent = nis <= cfg.gate
+        gain_theta = gain[_NS:]
+        removed = np.diag(gain_theta @ s @ gain_theta.T) / np.diag(self._p0)
+        excited = float(np.sum(removed)) >= cfg.min_excitation
+        learn = use_parameters and excited and consistent
+        if use_parameters and excited:
+            self._recent.append(consistent)
+            if len(self._recent) > CONSISTENCY_FRAMES:
+                self._recent.pop(0)
+            share = self._recent.count(False) / len(self._recent)
+            self.frozen = len(self._recent) >= CONSISTENCY_FRAMES // 2 and share > 0.5
+            if not consistent:
+                self.rejected += 1
+        elif use_parameters:
+            self.low_excitation += 1
+        if not learn or self.frozen:
+            gain = gain.copy()
+            gain[_NS:] = 0.0  # Schmidt: the parameters are considered, not estimated
+        self.x = self.x + gain @ innovation
+        self.x[_NS:] = np.clip(self.x[_NS:], self.lower, self.upper)
+        # Joseph form: valid for any gain, so also for the Schmidt one.
+        i_kh = np.eye(cov.shape[0]) - gain @ hm
+        cov = i_kh @ cov @ i_kh.T + gain @ self._r @ gain.T
+        self.cov = 0.5 * (cov + cov.T)
+        if learn and not self.frozen:
+            self.used += 1
+
+    def _advance_applied(self, dt: float) -> bool:
+        """Move ``applied`` towards the estimate within the rate limit (frozen: hold)."""
+        if dt <= 0.0 or self.frozen or self.used < MIN_FRAMES:
+            return False
+        step = self.config.rate_limit_per_s * (self.upper - self.lower) * dt
+        new = self.applied + np.clip(self.determined() - self.applied, -step, step)
+        if np.array_equal(new, self.applied):
+            return False
+        self.applied = new
+        self.version += 1
+        return True
+
+    # ------------------------------------------------------------------ reporting
+
+    def apply(self, model: CellModel) -> None:
+        """Write ``applied`` into ``model`` (the compensator's feedforward model)."""
+        self.regressor.apply(model, self.applied)
+
+    def determined(self) -> FloatArray:
+        """The estimate in the combinations the data determined (information at least
+        ``DETERMINED`` times the prior's, i.e. the standard deviation halved), nominal in the
+        rest: a combination the task barely excited is not handed to the feedforward."""
+        values, vectors = self.seen_directions()
+        keep = vectors[:, values >= DETERMINED]
+        scaled = self.theta / self.prior_std
+        target = self.prior_std * (keep @ (keep.T @ scaled))
+        return np.asarray(np.clip(target, self.lower, self.upper))
+
+    def seen_directions(self) -> tuple[FloatArray, FloatArray]:
+        """Eigenvalues (descending) and eigenvectors of the parameters' information, relative to
+        the prior's (``P0^1/2 P^-1 P0^1/2``): 1 is what the prior knew, 4 a combination whose
+        standard deviation the data halved, and so on."""
+        sqrt_p0 = np.diag(self.prior_std)
+        info = sqrt_p0 @ np.linalg.inv(self.covariance) @ sqrt_p0
+        values, vectors = np.linalg.eigh(0.5 * (info + info.T))
+        order = np.argsort(values)[::-1]
+        return values[order], vectors[:, order]
+
+    def summary(self) -> dict[str, Any]:
+        values, _ = self.seen_directions()
+        std = np.sqrt(np.diag(self.covariance))
+        return {
+            "applied": {
+                d.name: round(float(a), 5)
+                for d, a in zip(self.directions, self.applied, strict=True)
+            },
+            "estimate": {
+                d.name: round(float(a), 5) for d, a in zip(self.directions, self.theta, strict=True)
+            },
+            "std": {d.name: round(float(s), 5) for d, s in zip(self.directions, std, strict=True)},
+            "used_frames": self.used,
+            "rejected_frames": self.rejected,
+            "low_excitation_frames": self.low_excitation,
+            "restarts": self.restarts,
+            "frozen": self.frozen,
+            "seen_combinations": int(np.sum(values >= DETERMINED)),
+        }
+
+    def state(self) -> IdentifierState:
+        return IdentifierState(
+            self.theta.copy(),
+            self.covariance.copy(),
+            self.applied.copy(),
+            (self.used, self.rejected, self.low_excitation, self.version),
+        )
+
+    def restore(self, state: IdentifierState) -> None:
+        """Back to ``state`` (the sway restarts: a restore is a discontinuity in time)."""
+        self.x[_NS:] = state.theta
+        self.cov[_NS:, _NS:] = state.covariance
+        self.applied = state.applied.copy()
+        self.used, self.rejected, self.low_excitation, self.version = state.counters
+        self._restart()
+
+
+__all__ = ["IdentifierState", "ModelIdentifier"]
