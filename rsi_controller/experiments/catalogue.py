@@ -17,6 +17,7 @@ from typing import Any
 from rsi_controller.analysis.metrics import json_default
 from rsi_controller.experiments.dusting import run_combine, run_fig7, run_fig8, run_fig9
 from rsi_controller.experiments.fig5 import run_fig5
+from rsi_controller.experiments.identify import IDENTIFY_CLAIM, run_identify
 from rsi_controller.experiments.idle import IDLE_CLAIM, run_idle
 from rsi_controller.experiments.lab import ExperimentError, Lab, Progress
 from rsi_controller.experiments.latency import LATENCY_CLAIM, run_latency
@@ -39,8 +40,9 @@ _RUNNERS: dict[str, Callable[[Lab, Path], dict[str, Any]]] = {
     # Beyond the paper, not in ``all`` (long runs): see their modules.
     "idle": run_idle,
     "latency": run_latency,
+    "identify": run_identify,
 }
-PAPER_CLAIMS.update({"idle": IDLE_CLAIM, "latency": LATENCY_CLAIM})
+PAPER_CLAIMS.update({"idle": IDLE_CLAIM, "latency": LATENCY_CLAIM, "identify": IDENTIFY_CLAIM})
 
 
 def experiment(
