@@ -77,6 +77,9 @@ SETTLE_S = 3.0
 MIN_FRAMES = 25
 #: Information (relative to the prior's) a combination needs before the feedforward uses it.
 DETERMINED = 4.0
+#: The determined combinations are worked out again after this many used frames (an
+#: eigendecomposition: the applied estimate moves slowly, it need not be every frame).
+RETARGET_FRAMES = 6
 #: Window of the consistency check (frames).
 CONSISTENCY_FRAMES = 25
 #: Where the camera sees the equilibrium drifts this much (m, m, rad per sqrt(s)).
@@ -124,8 +127,7 @@ class ModelIdentifier:
         # (y, P)' = A (y, P) + B p_arms
         self._a = np.block([[z3, m_inv], [-np.diag(stiffness), -damping @ m_inv]])
         self._b = np.vstack([-m_inv, damping @ m_inv])
-        self._discrete: dict[int, tuple[FloatArray, FloatArray]] = {}
-        self._cycle = cell.slave.cycle_s
+        self._discrete: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
         self._servo_delay = cell.safety.servo_delay_cycles * cell.slave.cycle_s + (
             cell.safety.servo_lag_s
         )
@@ -140,18 +142,20 @@ class ModelIdentifier:
 
     # ------------------------------------------------------------------ set-up
 
-    def _step_matrices(self, h: float) -> tuple[FloatArray, FloatArray]:
-        """(Phi, Gamma) of the sway over ``h`` with the arms' momentum held (zero-order hold)."""
-        key = round(h * 1e4)  # 0.1 ms buckets: sub-steps come in a few lengths
+    def _step_matrices(self, h: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(Phi, Gamma0, Gamma1) of the sway over ``h`` with the arms' momentum linear in time
+        (first-order hold): ``s1 = Phi s0 + Gamma0 u0 + Gamma1 (u1 - u0)``."""
+        key = round(h * 1e4)  # 0.1 ms buckets: frame intervals come in a few lengths
         hit = self._discrete.get(key)
         if hit is not None:
             return hit
         h_q = key / 1e4
-        aug = np.zeros((9, 9))
+        aug = np.zeros((12, 12))
         aug[:6, :6] = self._a * h_q
-        aug[:6, 6:] = self._b * h_q
+        aug[:6, 6:9] = self._b * h_q
+        aug[6:9, 9:12] = np.eye(3)
         e = expm(aug)
-        out = (e[:6, :6], e[:6, 6:])
+        out = (e[:6, :6], e[:6, 6:9], e[:6, 9:12])
         if len(self._discrete) < 512:
             self._discrete[key] = out
         return out
@@ -172,6 +176,8 @@ class ModelIdentifier:
         self._recent: list[bool] = []
         self.frozen = False
         self.version = 0  # bumped whenever ``applied`` changes
+        self._target: FloatArray | None = None
+        self._target_at = 0
         self._restart()
 
     def _restart(self) -> None:
@@ -291,27 +297,18 @@ class ModelIdentifier:
         self._settle_until = capture + SETTLE_S
 
     def _predict(self, gap: float, p_nom: FloatArray, h: FloatArray) -> None:
-        """Across the frame interval in cycle-sized sub-steps, the inputs interpolated linearly."""
+        """Across the frame interval, the arms' momentum linear between the two frames'."""
         assert self._last_inputs is not None
         p0, h0 = self._last_inputs
-        steps = max(1, math.ceil(gap / self._cycle - 1e-6))
-        phi, gamma = self._step_matrices(gap / steps)
+        phi, g0, g1 = self._step_matrices(gap)
         n = self.n
         theta = self.theta
-        sway = self.x[:6].copy()
-        phi_acc = np.eye(6)
-        sens = np.zeros((6, n))  # d sway / d theta over the interval
-        for j in range(steps):
-            w = (j + 0.5) / steps
-            p_j = p0 + w * (p_nom - p0)
-            h_j = h0 + w * (h - h0)
-            sway = phi @ sway + gamma @ (p_j + h_j @ theta)
-            phi_acc = phi @ phi_acc
-            sens = phi @ sens + gamma @ h_j
+        # d sway / d theta over the interval: the same hold applied to H's columns.
+        sens = g0 @ h0 + g1 @ (h - h0)
+        self.x[:6] = phi @ self.x[:6] + g0 @ p0 + g1 @ (p_nom - p0) + sens @ theta
         f = np.eye(_NS + n)
-        f[:6, :6] = phi_acc
+        f[:6, :6] = phi
         f[:6, _NS:] = sens
-        self.x[:6] = sway
         cov = f @ self.cov @ f.T
         cov[3:6, 3:6] += np.diag(self._force_var * gap)
         cov[6:9, 6:9] += np.diag(self._offset_var * gap)
@@ -363,7 +360,9 @@ class ModelIdentifier:
         if dt <= 0.0 or self.frozen or self.used < MIN_FRAMES:
             return False
         step = self.config.rate_limit_per_s * (self.upper - self.lower) * dt
-        new = self.applied + np.clip(self.determined() - self.applied, -step, step)
+        if self._target is None or self.used - self._target_at >= RETARGET_FRAMES:
+            self._target, self._target_at = self.determined(), self.used
+        new = self.applied + np.clip(self._target - self.applied, -step, step)
         if np.array_equal(new, self.applied):
             return False
         self.applied = new
@@ -430,6 +429,7 @@ class ModelIdentifier:
         self.cov[_NS:, _NS:] = state.covariance
         self.applied = state.applied.copy()
         self.used, self.rejected, self.low_excitation, self.version = state.counters
+        self._target = None
         self._restart()
 
 
