@@ -22,6 +22,7 @@ import yaml
 from rsi_controller.analysis import plots
 from rsi_controller.analysis.metrics import platform_metrics
 from rsi_controller.config import CellConfig
+from rsi_controller.experiments.idle import SOAK_LINK_SILENT_CYCLES
 from rsi_controller.experiments.lab import SHORT, Case, CaseRun, Lab, header, write_metrics
 from rsi_controller.experiments.scenarios import DUST_SCENARIO, dusting, hold, tasks_dir, with_task
 
@@ -85,6 +86,10 @@ def run_identify(lab: Lab, exp_dir: Path) -> dict[str, Any]:
     short = plan is SHORT
     settle = SETTLE_S[short]
     cell, duration = dusting(lab, rest_s=plan.robust_rest_s)
+    # These runs measure residuals, not link supervision: a stall of the shared host longer
+    # than the cell's 300 ms must not end them (as for the idle experiment's long runs).
+    safety = dataclasses.replace(cell.safety, link_silent_cycles=SOAK_LINK_SILENT_CYCLES)
+    cell = dataclasses.replace(cell, safety=safety)
     if short:
         duration = plan.robust_duration_s
     bundled = yaml.safe_load(DUST_SCENARIO.read_text())
@@ -112,7 +117,7 @@ def run_identify(lab: Lab, exp_dir: Path) -> dict[str, Any]:
             f"ident_{key}_identify", f"{label}, identification", ident_cell, duration, scenario
         )
     # Safeguards: poor excitation and a lost camera, on the bundled model error.
-    rest_len = max(settle + 30.0, 20.0) if not short else duration
+    rest_len = 45.0 if not short else duration
     resting = hold(cell, rest_len)
     tiny = with_task(cell, tasks_dir() / "fig5_small.yaml")
     tiny_len = 13.0 if not short else duration
