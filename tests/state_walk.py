@@ -14,6 +14,7 @@ from rsi_controller.control.compensator import Compensator
 from rsi_controller.control.feedforward import MomentumQp
 from rsi_controller.control.qp_active_set import ActiveSetSolver
 from rsi_controller.dynamics import CellModel
+from rsi_controller.dynamics.regressor import MomentumRegressor
 
 #: Clarabel's objects (their module reads "builtins"): its workspace, settings and cones.
 CLARABEL_TYPES = frozenset(
@@ -56,7 +57,7 @@ def _walk(a: Any, b: Any, path: str, seen: set[int], skip_names: frozenset[str])
         if id(a) in seen:
             return []
         seen.add(id(a))
-        if isinstance(a, CellModel):
+        if isinstance(a, CellModel | MomentumRegressor):
             return []  # Pinocchio's workspace: scratch, the blocks a pure function of q
         # The state's name, not the state; the wall time a solve took.
         skip = {"revision", "_changes", "solve_time_s"} | skip_names

@@ -49,6 +49,7 @@ def featured_cell(combine: str) -> CellConfig:
             observer=True,
             homing_time_constant_s=20.0,
             feedback_frame_integration=True,
+            identification=dataclasses.replace(CELL.controller.identification, enabled=True),
         ),
         preview=dataclasses.replace(CELL.preview, enabled=True),
     )

@@ -324,3 +324,28 @@ def test_cell_section_defaults_off_and_is_checked() -> None:
     fb_only = on.replace("  mode: ff+fb", "  mode: fb", 1)
     with pytest.raises(ConfigError, match="needs a mode with feedforward"):
         parse_cell(fb_only, source="fb.yaml", base=default_cell_path().parent)
+
+
+def test_a_step_put_back_puts_the_feedforward_model_back() -> None:
+    """Compute ahead: a step that moved the applied estimate (and so the model's inertias),
+    restored, leaves the model as it was; the identifier's state comes back whole."""
+    from rsi_controller.control import carry
+
+    run = simulate(_cell(), TRUTH, 20.0)
+    assert run.identifier is not None and run.identifier.version > 1
+    comp = Compensator(_cell())
+    ident = comp.identifier
+    assert ident is not None
+    q = comp.model.neutral_q(CELL.master.start_pose, CELL.slave.start_pose)
+    before = comp.model.momentum_blocks(q).M_pr2.copy()
+    saved = comp.state()
+    ident.x[9:] = run.identifier.theta
+    ident.applied = run.identifier.applied.copy()
+    ident.version += 1
+    comp._sync_model()
+    assert not np.allclose(comp.model.momentum_blocks(q).M_pr2, before)
+    comp.restore(saved)
+    # Written back from the nominal parameters: equal to rounding.
+    np.testing.assert_allclose(comp.model.momentum_blocks(q).M_pr2, before, rtol=1e-12, atol=1e-12)
+    assert not np.any(ident.applied) and not np.any(ident.theta)
+    assert isinstance(saved.saved, carry.Saved)

@@ -59,7 +59,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import expm
 
 from rsi_controller.config import CellConfig, IdentificationConfig
 from rsi_controller.control.estimator import PlatformEstimate
@@ -101,6 +100,52 @@ class ModelIdentifier:
     """The estimator of the module docstring. Per cycle: ``observe`` (the camera, before the
     command) then ``record`` (the command); ``applied`` is what the feedforward should use."""
 
+    # What a step carries to the next (control/carry.py).
+    STEP_STATE = (
+        "x",
+        "cov",
+        "applied",
+        "t",
+        "_count",
+        "_rows",
+        "used",
+        "rejected",
+        "low_excitation",
+        "restarts",
+        "_recent",
+        "frozen",
+        "version",
+        "_target",
+        "_target_at",
+        "_sway_started",
+        "_last_frame",
+        "_last_capture",
+        "_settle_until",
+        "_last_inputs",
+    )
+    # Settings and matrices fixed at construction; the regressor's Pinocchio data is scratch
+    # (written by every evaluation before it is read).
+    NOT_STEP_STATE = (
+        "config",
+        "directions",
+        "n",
+        "regressor",
+        "lower",
+        "upper",
+        "prior_std",
+        "_p0",
+        "_a",
+        "_b",
+        "_modes",
+        "_servo_delay",
+        "_latency",
+        "_r",
+        "_force_var",
+        "_offset_var",
+        "_meas",
+        "_history",
+    )
+
     def __init__(self, cell: CellConfig, nominal: CellModel | None = None) -> None:
         cfg: IdentificationConfig = cell.controller.identification
         self.config = cfg
@@ -127,7 +172,11 @@ class ModelIdentifier:
         # (y, P)' = A (y, P) + B p_arms
         self._a = np.block([[z3, m_inv], [-np.diag(stiffness), -damping @ m_inv]])
         self._b = np.vstack([-m_inv, damping @ m_inv])
-        self._discrete: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
+        lam, vec = np.linalg.eig(self._a)
+        if np.min(np.abs(lam)) < 1e-9 or np.linalg.cond(vec) > 1e8:
+            raise ValueError("identification: the sway model has a mode it cannot integrate")
+        vec_inv = np.linalg.inv(vec)
+        self._modes = (lam, vec, vec_inv, vec_inv @ self._b)
         self._servo_delay = cell.safety.servo_delay_cycles * cell.slave.cycle_s + (
             cell.safety.servo_lag_s
         )
@@ -138,27 +187,22 @@ class ModelIdentifier:
         self._meas = np.hstack([np.eye(3), z3, np.eye(3), np.zeros((3, n))])
         self._history = max(8, math.ceil(HISTORY_S / cell.slave.cycle_s) + 2)
         self._rows = np.zeros((self._history, 25))  # t, q_m, qd_m, q_s, qd_s
+        self.version = 0  # bumped whenever ``applied`` changes, and by reset: never reused
         self.reset()
 
     # ------------------------------------------------------------------ set-up
 
     def _step_matrices(self, h: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(Phi, Gamma0, Gamma1) of the sway over ``h`` with the arms' momentum linear in time
-        (first-order hold): ``s1 = Phi s0 + Gamma0 u0 + Gamma1 (u1 - u0)``."""
-        key = round(h * 1e4)  # 0.1 ms buckets: frame intervals come in a few lengths
-        hit = self._discrete.get(key)
-        if hit is not None:
-            return hit
-        h_q = key / 1e4
-        aug = np.zeros((12, 12))
-        aug[:6, :6] = self._a * h_q
-        aug[:6, 6:9] = self._b * h_q
-        aug[6:9, 9:12] = np.eye(3)
-        e = expm(aug)
-        out = (e[:6, :6], e[:6, 6:9], e[:6, 9:12])
-        if len(self._discrete) < 512:
-            self._discrete[key] = out
-        return out
+        (first-order hold): ``s1 = Phi s0 + Gamma0 u0 + Gamma1 (u1 - u0)``. From the modes of
+        the constant sway matrix: any interval, no cache (a step leaves nothing behind that a
+        step computed ahead would have to put back)."""
+        lam, vec, vec_inv, vec_inv_b = self._modes
+        e = np.exp(lam * h)
+        phi = (vec * e) @ vec_inv
+        g0 = (vec * ((e - 1.0) / lam)) @ vec_inv_b
+        g1 = (vec * ((e - 1.0 - lam * h) / (lam * lam * h))) @ vec_inv_b
+        return np.real(phi), np.real(g0), np.real(g1)
 
     def reset(self) -> None:
         """Back to the nominal model (a new RSI session)."""
@@ -175,7 +219,7 @@ class ModelIdentifier:
         self.restarts = 0
         self._recent: list[bool] = []
         self.frozen = False
-        self.version = 0  # bumped whenever ``applied`` changes
+        self.version += 1
         self._target: FloatArray | None = None
         self._target_at = 0
         self._restart()
