@@ -354,3 +354,13 @@ def test_sigterm_ramps_down_and_sends_stop(tmp_path: Path):
     names = [e["event"] for e in lines]
     assert "stop_requested" in names and names.count("stop_sent") == 2
     assert lines[-1]["event"] == "stopped" and lines[-1]["state"] == "stopped"
+
+
+def test_session_ends_when_the_service_outlives_the_emulator_by_seconds(tmp_path: Path):
+    # A long-run cell tolerates many seconds of link silence, so after the emulator has gone
+    # the service still sees both links up and waits; the session's second stop request must
+    # end it and return its summary (not cancel it and lose the run).
+    result, _ = run(tmp_path, "silent-tail", 1.0, NOISE, safety={"link_silent_cycles": 1500})
+    assert result.controller["state"] in ("stopping", "stopped")
+    assert result.recording.is_file() and result.truth.is_file()
+    assert int(result.emulator["cycles"]) > 0

@@ -123,7 +123,9 @@ async def _run(spec: RunSpec, progress: Callable[[str], None] | None) -> RunResu
         stderr = (await stderr_task).decode(errors="replace")
         service.request_stop("emulator finished")
         try:
-            final = await asyncio.wait_for(controller_task, timeout=10.0)
+            # Shielded: on timeout wait_for would cancel the service's run, and with it the
+            # summary; the second request below ends it cleanly instead.
+            final = await asyncio.wait_for(asyncio.shield(controller_task), timeout=10.0)
         except TimeoutError:
             service.request_stop("emulator finished (second request)")
             final = await controller_task
