@@ -136,12 +136,18 @@ class ControllerConfig:
     # platform momentum it may cause (x, y N s; yaw N m s), below what the camera can see.
     homing_time_constant_s: float = 0.0
     homing_momentum_limit: Vec3 = (0.3, 0.3, 0.1)
+    # Keep the null-space part of the homing (moves the slave, pushes nothing) during the task.
+    homing_while_moving: bool = False
+    # The feedback's gain while the master rests and the camera sees only its own noise
+    # (control/rest.py); 1: the full gain always.
+    feedback_rest_gain: float = 1.0
     # Integrate each camera sample over the tracker time it spans (control/feedback.py), not
     # over the cycles it happened to be held (off: the older law, what the demo was measured with).
     feedback_frame_integration: bool = False
     # Sway observer (control/observer.py): the feedback's velocity brought to the present from
     # the late camera and the commanded momentum. Noise levels: camera (m, m, rad) and the
-    # momentum the model mispredicts (N, N, N m: force noise density per sqrt(s)).
+    # momentum the model mispredicts (N, N, N m: force noise density per sqrt(s)). The camera
+    # noise is also the floor the rest gain compares the measured motion with.
     observer: bool = False
     observer_camera_noise: Vec3 = (3e-4, 3e-4, 2e-4)
     observer_force_noise: Vec3 = (1.0, 1.0, 0.5)

@@ -330,6 +330,8 @@ def _controller(top: _Section) -> ControllerConfig:
         homing_momentum_limit=sec.get(
             "homing_momentum_limit", _vec(3, _float(0, 100)), (0.3, 0.3, 0.1)
         ),
+        homing_while_moving=sec.get("homing_while_moving", _bool, False),
+        feedback_rest_gain=sec.get("feedback_rest_gain", _float(0, 1, lo_open=True), 1.0),
         feedback_frame_integration=sec.get("feedback_frame_integration", _bool, False),
         observer=sec.get("observer", _bool, False),
         observer_camera_noise=sec.get(

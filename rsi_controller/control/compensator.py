@@ -52,6 +52,7 @@ from rsi_controller.control.limits import (
 )
 from rsi_controller.control.observer import SwayObserver, sway_inertia_stiffness
 from rsi_controller.control.preview import PreviewTracker, around_plan, preview_tracker
+from rsi_controller.control.rest import MasterRest, NoiseFloorGain
 from rsi_controller.control.task import MasterTask
 from rsi_controller.dynamics import CONSTRAINED_ROWS, CellModel, DynamicsError
 
@@ -175,10 +176,22 @@ class Compensator:
         self.uses_fb = self.mode in ("fb", "ff+fb")
         self.preview: PreviewTracker | None = None  # set by the owner when a plan exists
         self.homing = (
-            PostureHoming(self.qp.selection, ctl.homing_time_constant_s, ctl.homing_momentum_limit)
+            PostureHoming(
+                self.qp.selection,
+                ctl.homing_time_constant_s,
+                ctl.homing_momentum_limit,
+                while_moving=ctl.homing_while_moving,
+            )
             if ctl.homing_time_constant_s > 0
             else None
         )
+        # The feedback's gain at rest (control/rest.py), and when the master counts as resting.
+        self.rest_gain = (
+            NoiseFloorGain(ctl.feedback_rest_gain, ctl.observer_camera_noise)
+            if ctl.feedback_rest_gain < 1.0
+            else None
+        )
+        self._master_rest = MasterRest()
         self.observer: SwayObserver | None = None
         if ctl.observer:
             inertia, stiffness = sway_inertia_stiffness(cell, self.model)
@@ -238,6 +251,9 @@ class Compensator:
         self._qd_ff_prev = np.zeros(6)
         if self.homing is not None:
             self.homing.reset(q)
+        if self.rest_gain is not None:
+            self.rest_gain.reset()
+        self._master_rest.reset()
         if self.observer is not None:
             self.observer.reset()
         self._p_arms = np.zeros(3)
@@ -303,6 +319,10 @@ class Compensator:
             by_frame = valid and self.cell.controller.feedback_frame_integration
             extra = self._observe(est, valid) if self.observer is not None else None
             held_too_long = not by_frame and est is not None and est.age_s > self._max_hold_s
+            gain = None
+            if self.rest_gain is not None:
+                resting = self._master_rest.step(float(np.max(np.abs(qd_master))), dt)
+                gain = self.rest_gain.step(est, resting, dt)
             p_fb = self.feedback.step(
                 est.velocity if est is not None and valid and not held_too_long else None,
                 dt,
@@ -311,6 +331,7 @@ class Compensator:
                 frame=est.frame_count if est is not None and by_frame else None,
                 frame_span_s=est.frame_dt_s if est is not None and by_frame else 0.0,
                 extra_velocity=extra,
+                increment_gain=gain,
             )
         feedback_qd = self._zero6
         # Homing (control/homing.py): a slow rate added on top, its small momentum intended.

@@ -38,6 +38,8 @@ Additions to the paper's law, each for a reason:
 * anti-windup (conditional integration): when the last command could not deliver the momentum
   asked for (the slave saturated), components of the increment that would ask for even more in
   the unmet direction are not integrated;
+* increment gain (0..1 per axis, ``control/rest.py``): lower while the master rests and the
+  camera sees nothing above its noise floor, where the full law only turns noise into motion;
 * gain scale (0..1, from the service): ramps the feedback out when the camera is lost.  Without
   a valid estimate nothing is integrated; at scale 0 the integrator is cleared so a later
   re-engagement starts from rest.
@@ -101,6 +103,7 @@ class PassivityFeedback:
         frame: int | None = None,
         frame_span_s: float = 0.0,
         extra_velocity: FloatArray | None = None,
+        increment_gain: FloatArray | None = None,
     ) -> FloatArray:
         """Advance one control cycle; returns the feedback momentum target ``scale * p_fb``.
 
@@ -111,6 +114,8 @@ class PassivityFeedback:
         sample's integral is corrected to its span when the next one arrives (module docstring).
         ``extra_velocity``: a per-cycle addition to the held sample (the observer's prediction
         of what changed since the sample was taken), integrated over this cycle only.
+        ``increment_gain``: per-axis factors (0..1) on this cycle's increment (the gain at rest,
+        ``control/rest.py``); the integral itself is not scaled, so it never steps.
         """
         scale = min(max(float(gain_scale), 0.0), 1.0)
         if scale == 0.0:
@@ -152,6 +157,8 @@ class PassivityFeedback:
                         increment, self._kd_list, extra_velocity.tolist(), strict=True
                     )
                 ]
+            if increment_gain is not None:
+                increment = [a * g for a, g in zip(increment, increment_gain.tolist(), strict=True)]
             if all(math.isfinite(x) for x in increment):
                 if self.anti_windup and unmet_last is not None:
                     # The slave could not follow the target: keep the integrator from asking

@@ -25,11 +25,14 @@ momentum changes too slowly to excite a swing, and the limit is applied again af
 Quasi-static momentum of this size moves the cable-hung platform by far less than the camera
 noise: the cables take it.
 
-Only while the master rests (its commanded rates below ``MASTER_REST_RATE`` for ``REST_DWELL_S``):
-during a task the posture error changes at the task's own pace (strokes of a few seconds, near
-the platform's sway periods), and a homing rate that follows it would push the platform at that
-pace; at rest it is a slow, smooth return.  Between cars, and in every pause of a task, the
-slave unwinds; when the master starts again the homing rate fades out with ``SMOOTHING_S``.
+In full only while the master rests (``control/rest.py``: its commanded rates below
+``MASTER_REST_RATE`` for ``REST_DWELL_S``): during a task the posture error changes at the task's
+own pace (strokes of a few seconds, near the platform's sway periods), and a homing rate that
+follows it would push the platform at that pace; at rest it is a slow, smooth return.  Between
+cars, and in every pause of a task, the slave unwinds; when the master starts again the part that
+pushes the platform fades out with ``SMOOTHING_S``.  With ``while_moving`` the null-space part
+keeps running during the task: it pushes nothing, so the task's pace does not matter to it, and
+it undoes the walk where the walk happens (during the strokes).
 
 Pure: the caller passes the configuration, the coupling, whether the master rests and dt.
 """
@@ -41,16 +44,14 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rsi_controller.control.rest import MASTER_REST_RATE, REST_DWELL_S, MasterRest
+
 FloatArray = NDArray[np.float64]
 
 #: Largest homing rate of any joint (rad/s): 0.5 deg/s, far below any task's rates.
 MAX_RATE = math.radians(0.5)
 #: Time constant of the low-pass on the homing velocity (s): several sway periods.
 SMOOTHING_S = 5.0
-#: The master counts as resting below this commanded rate on every joint (rad/s) ...
-MASTER_REST_RATE = 1e-4
-#: ... for this long (s).
-REST_DWELL_S = 1.0
 
 
 class PostureHoming:
@@ -75,6 +76,7 @@ class PostureHoming:
         *,
         max_rate: float = MAX_RATE,
         smoothing_s: float = SMOOTHING_S,
+        while_moving: bool = False,
     ) -> None:
         if not (time_constant_s > 0 and math.isfinite(time_constant_s)):
             raise ValueError(f"time_constant_s must be finite and > 0, got {time_constant_s!r}")
@@ -87,10 +89,12 @@ class PostureHoming:
         self.momentum_limit = limit
         self.max_rate = float(max_rate)
         self.smoothing_s = float(smoothing_s)
+        self.while_moving = bool(while_moving)
         n = self.selection.shape[1]
         self._z_rate = np.zeros(n)
         self._home: FloatArray | None = None
-        self._rest_for_s = 0.0
+        self._rest = MasterRest()
+        self._share = 1.0
         self.last_momentum = np.zeros(3)  # momentum of the last homing velocity (diagnostics)
 
     @property
@@ -103,7 +107,8 @@ class PostureHoming:
             raise ValueError(f"home pose must be 6 finite joint angles, got {q_home!r}")
         self._home = q.copy()
         self._z_rate[:] = 0.0
-        self._rest_for_s = 0.0
+        self._rest.reset()
+        self._share = 1.0
         self.last_momentum = np.zeros(3)
 
     def step(
@@ -120,28 +125,33 @@ class PostureHoming:
         """
         if self._home is None:
             return None
-        resting = master_rate < MASTER_REST_RATE
-        self._rest_for_s = self._rest_for_s + dt if resting else 0.0
-        if self._rest_for_s < REST_DWELL_S and not np.any(np.abs(self._z_rate) > 1e-12):
+        resting = self._rest.step(master_rate, dt)
+        if not resting and not self.while_moving and not np.any(np.abs(self._z_rate) > 1e-12):
             # The master moves and the homing has faded out: nothing to compute.
             self._z_rate[:] = 0.0
             self.last_momentum = np.zeros(3)
             return None
         coupling = m_pr2_rows @ self.selection
-        if self._rest_for_s >= REST_DWELL_S:
+        if resting or self.while_moving:
             error = self._to_z @ (q_slave - self._home)
             want = np.clip(-error / self.time_constant_s, -self.max_rate, self.max_rate)
-            want = self._within_limit(want, coupling)
+            want = self._within_limit(want, coupling, 1.0 if resting else 0.0)
         else:
             want = np.zeros_like(self._z_rate)
         alpha = dt / (self.smoothing_s + dt)
+        # The share of the momentum limit the rate may use: all of it at rest, fading out with
+        # the rate itself once the master moves (what stays then is the null-space part).
+        self._share = 1.0 if resting else self._share * (1.0 - alpha)
         self._z_rate += alpha * (want - self._z_rate)
-        self._z_rate[:] = self._within_limit(self._z_rate, coupling)
+        self._z_rate[:] = self._within_limit(self._z_rate, coupling, self._share)
         self.last_momentum = coupling @ self._z_rate
         return np.asarray(self.selection @ self._z_rate)
 
-    def _within_limit(self, z_rate: FloatArray, coupling: FloatArray) -> FloatArray:
-        """Keep the null-space part of ``z_rate``; scale the rest into the momentum limit."""
+    def _within_limit(
+        self, z_rate: FloatArray, coupling: FloatArray, share: float = 1.0
+    ) -> FloatArray:
+        """Keep the null-space part of ``z_rate``; scale the rest into ``share`` of the
+        momentum limit (0: the null-space part alone)."""
         try:
             gram = coupling @ coupling.T
             range_part = coupling.T @ np.linalg.solve(gram, coupling @ z_rate)
@@ -151,8 +161,8 @@ class PostureHoming:
         momentum = coupling @ range_part
         scale = 1.0
         for m, lim in zip(np.abs(momentum).tolist(), self.momentum_limit.tolist(), strict=True):
-            if m > lim:
-                scale = min(scale, lim / m)
+            if m > share * lim:
+                scale = min(scale, share * lim / m)
         out = free + scale * range_part
         return out if math.isfinite(float(out @ out)) else np.zeros_like(z_rate)
 
