@@ -6,11 +6,12 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
 from rsi_controller.config import default_cell_path, load_cell
 from rsi_controller.experiments.catalogue import _RUNNERS
-from rsi_controller.experiments.idle import limit_distance, repeated_task, today
+from rsi_controller.experiments.idle import idle_figures, limit_distance, repeated_task, today
 from rsi_controller.task_file import load_task
 
 CELL = load_cell(default_cell_path())
@@ -41,7 +42,24 @@ def test_beyond_experiments_are_registered_and_today_turns_the_additions_off() -
     assert {"idle", "latency"}.issubset(_RUNNERS)
     ctl = today(CELL).controller
     assert ctl.homing_time_constant_s == 0.0 and not ctl.feedback_frame_integration
+    assert ctl.feedback_rest_gain == 1.0 and not ctl.homing_while_moving
     assert not ctl.observer
     # The cell's defaults are today's controller: the additions are opt-in.
     assert CELL.controller.homing_time_constant_s == 0.0
     assert not CELL.controller.feedback_frame_integration and not CELL.controller.observer
+
+
+def test_idle_goal_is_judged_after_the_start_transient_and_at_every_instant() -> None:
+    t = np.arange(0.0, 600.0, 0.012)
+    q = np.zeros((t.size, 6))
+    q[(t > 5.0) & (t < 30.0), 1] = np.radians(3.0)  # the settling, damped and homed back
+    q[:, 5] = np.radians(1.0) * np.sin(t / 7.0)
+    fine = idle_figures(t, q)
+    assert fine["goal_met"]
+    assert fine["max_deg"][1] == pytest.approx(3.0)
+    assert fine["max_after_settling_deg"][1] == 0.0
+    q[t > 400.0, 5] += np.radians(1.8)  # one late excursion past 2 deg, back by the end
+    q[t > 401.0, 5] -= np.radians(1.8)
+    late = idle_figures(t, q)
+    assert not late["goal_met"]
+    assert late["final_deg"][5] < 2.0

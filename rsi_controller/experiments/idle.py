@@ -1,8 +1,10 @@
 """Beyond the paper: hours at rest and a task repeated car after car, against today's controller.
 
-``rsi-controller experiment idle``: the slave's homing (``control/homing.py``) and the
-feedback's integration over the tracker's time (``control/feedback.py``) against the controller
-without them, in the same invocation.
+``rsi-controller experiment idle``: the idle settings (``IDLE_SETTINGS``: the slave's homing,
+``control/homing.py``, the feedback's integration over the tracker's time,
+``control/feedback.py``, and its gain at rest, ``control/rest.py``) against the controller
+without them, in the same invocation.  ``benchmarks/idle_hour.py`` runs the idle settings
+through a whole emulated hour (``idle_figures`` is the analysis both use).
 """
 
 from __future__ import annotations
@@ -45,8 +47,12 @@ REPEATS = {False: 3, True: 2}
 PAUSE_S = 20.0
 #: Lane angle of the wider task (the bundled car dusting uses 4 deg): sets joint 6's travel.
 WIDE_LANE_DEG = 8.0
-#: The goal: every slave joint this close to its start pose after the idle run.
+#: The goal: every slave joint this close to its start pose through the idle run.
 IDLE_GOAL_DEG = 2.0
+#: The start transient: the platform settles from its release, and the feedback damps that at
+#: full gain (moving the slave a few degrees) before homing brings it back.  The goal is judged
+#: after it; the deviation during it is reported too.
+SETTLE_S = 60.0
 
 IDLE_CLAIM = (
     "beyond the paper: with the master at rest for an hour the slave stays within 2 deg of its "
@@ -56,12 +62,31 @@ IDLE_CLAIM = (
 
 
 def today(cell: CellConfig) -> CellConfig:
-    """The controller as it was before homing and per-frame integration."""
-    return with_controller(cell, homing_time_constant_s=0.0, feedback_frame_integration=False)
+    """The controller as it was before homing, per-frame integration and the rest gain."""
+    return with_controller(
+        cell,
+        homing_time_constant_s=0.0,
+        feedback_frame_integration=False,
+        feedback_rest_gain=1.0,
+        homing_while_moving=False,
+    )
 
 
-#: The settings for long idling that this experiment measures (opt-in in the cell).
-IDLE_SETTINGS = {"homing_time_constant_s": 10.0, "feedback_frame_integration": True}
+#: The settings for long idling that this experiment measures (opt-in in the cell).  The
+#: homing's momentum limit: the 5 s smoothing turns it into a force of limit / 5 s on the
+#: platform, which the cables (about 4900 N/m in sway, 7100 N m/rad in yaw: the model's platform
+#: inertia at the 3.5 s and 2 s periods) take with a displacement of 61 um / 14 urad, a fifth
+#: and a fourteenth of the camera's noise per frame.
+IDLE_SETTINGS: dict[str, Any] = {
+    "homing_time_constant_s": 10.0,
+    "feedback_frame_integration": True,
+    "feedback_rest_gain": 0.2,
+    "homing_while_moving": True,
+    "homing_momentum_limit": (1.5, 1.5, 0.5),
+}
+
+
+IDLE_LABEL = "idle settings (homing, per-frame integration, rest gain)"
 
 
 def for_idling(cell: CellConfig) -> CellConfig:
@@ -109,34 +134,44 @@ def _soak(cell: CellConfig) -> CellConfig:
     )
 
 
+def idle_figures(t: FloatArray, slave_q: FloatArray) -> dict[str, Any]:
+    """Deviations of the slave from its start pose over an idle run (deg): at the end, the
+    largest before and after ``SETTLE_S``, in the last minute, the RMS after ``SETTLE_S``, the
+    drift rate (a straight line's slope), and whether the goal is met after the settling."""
+    dev = np.degrees(np.abs(slave_q - slave_q[0]))
+    settled = t >= min(SETTLE_S, 0.5 * float(t[-1]))
+    last = t >= t[-1] - 60.0
+    slope = [float(np.polyfit(t, dev[:, j], 1)[0]) * 3600.0 for j in range(6)]
+    worst_after = dev[settled].max(axis=0)
+    return {
+        "final_deg": dev[-1].round(3).tolist(),
+        "max_deg": dev.max(axis=0).round(3).tolist(),
+        "max_after_settling_deg": worst_after.round(3).tolist(),
+        "rms_after_settling_deg": np.sqrt((dev[settled] ** 2).mean(axis=0)).round(3).tolist(),
+        "max_last_minute_deg": dev[last].max(axis=0).round(3).tolist(),
+        "drift_deg_per_h": [round(x, 3) for x in slope],
+        "settle_s": SETTLE_S,
+        "goal_met": bool(np.all(worst_after <= IDLE_GOAL_DEG)),
+    }
+
+
 def run_idle(lab: Lab, exp_dir: Path) -> dict[str, Any]:
     short = lab.plan is SHORT
     duration = IDLE_S[short]
     resting = _soak(hold(lab.cell, duration))
     cases = {
         "today": Case("idle_today", "today", today(resting), duration, None),
-        "homing": Case(
-            "idle_homing", "homing + per-frame integration", for_idling(resting), duration, None
-        ),
+        "homing": Case("idle_homing", IDLE_LABEL, for_idling(resting), duration, None),
     }
     idle_runs = {k: lab.run(c, exp_dir) for k, c in cases.items()}
     out = header(lab, "idle")
     idle: dict[str, Any] = {"duration_s": duration, "goal_deg": IDLE_GOAL_DEG, "runs": {}}
     for k, r in idle_runs.items():
-        dev = np.degrees(np.abs(r.truth.slave_q - r.truth.slave_q[0]))
-        t = r.truth.t
-        last = t >= t[-1] - 60.0
-        # Drift rate: the slope of a straight line through each joint's deviation.
-        slope = [float(np.polyfit(t, dev[:, j], 1)[0]) * 3600.0 for j in range(6)]
         idle["runs"][k] = {
             "label": r.case.label,
             "wall_s": r.result.wall_s,
-            "final_deg": dev[-1].round(3).tolist(),
-            "max_deg": dev.max(axis=0).round(3).tolist(),
-            "max_last_minute_deg": dev[last].max(axis=0).round(3).tolist(),
-            "drift_deg_per_h": [round(x, 3) for x in slope],
+            **idle_figures(r.truth.t, r.truth.slave_q),
             "platform": r.metrics["platform"],
-            "goal_met": bool(np.all(dev[-1] <= IDLE_GOAL_DEG)),
             "entry": lab.entry(r, exp_dir),
         }
     out["idle"] = idle
@@ -173,9 +208,7 @@ def _repeated(lab: Lab, exp_dir: Path, short: bool) -> tuple[dict[str, Any], lis
     plant.pop("duration_s", None)
     cases = {
         "today": Case("cars_today", "today", today(cell), duration, plant),
-        "homing": Case(
-            "cars_homing", "homing + per-frame integration", for_idling(cell), duration, plant
-        ),
+        "homing": Case("cars_homing", IDLE_LABEL, for_idling(cell), duration, plant),
     }
     runs: dict[str, CaseRun] = {k: lab.run(c, exp_dir) for k, c in cases.items()}
     period = (task.duration_s - rest - (repeats - 1) * PAUSE_S) / repeats
@@ -237,6 +270,7 @@ __all__ = [
     "IDLE_CLAIM",
     "IDLE_SETTINGS",
     "for_idling",
+    "idle_figures",
     "limit_distance",
     "repeated_task",
     "run_idle",
