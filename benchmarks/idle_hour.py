@@ -5,6 +5,7 @@ quarter of the emulated time on an idle 2-core machine, more than the emulated t
 
     nice -n 10 python3 benchmarks/idle_hour.py [--seconds 3600] [--seed 1]
                                                [--out benchmarks/results/idle_hour.json]
+                                               [--set feedback_rest_gain=1.0 ...]
 
 The master rests for the whole run, the camera has its noise (0.3 mm / 0.2 mrad a frame), the
 controller runs ``rsi_controller.experiments.idle.IDLE_SETTINGS`` on a copy of the default cell
@@ -13,7 +14,8 @@ today's controller over ten minutes).  Saved: the deviations of ``idle_figures``
 the start transient, RMS, drift rate), the same per ten-minute block, the platform's sway and
 yaw RMS, the wall time and the machine's load.  ``--truth FILE`` analyses an earlier run's
 ground truth instead of running one (a run of the same settings: they are written as this
-version has them).
+version has them).  ``--set KEY=VALUE`` (YAML value) changes a controller setting on top of the
+idle settings, e.g. ``--set feedback_rest_gain=1.0`` or ``--set "kd=[1000, 1000, 0]"``.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "benchmarks"))
@@ -41,7 +44,7 @@ from rsi_controller.experiments.idle import (  # noqa: E402
     for_idling,
     idle_figures,
 )
-from rsi_controller.experiments.lab import Case, Lab  # noqa: E402
+from rsi_controller.experiments.lab import Case, Lab, with_controller  # noqa: E402
 from rsi_controller.experiments.scenarios import hold  # noqa: E402
 
 BLOCK_S = 600.0
@@ -76,9 +79,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks/results/idle_hour.json")
     ap.add_argument("--truth", type=Path, help="analyse this ground truth instead of running")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args(argv)
     load_before = os.getloadavg()
-    result: dict[str, Any] = {"settings": dict(IDLE_SETTINGS)}
+    changes = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        loaded = yaml.safe_load(value)
+        changes[key.strip()] = tuple(loaded) if isinstance(loaded, list) else loaded
+    result: dict[str, Any] = {"settings": {**IDLE_SETTINGS, **changes}}
     if args.truth is not None:
         # The settings above are this version's; the run analysed must have used them.
         result["truth"] = str(args.truth)
@@ -87,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory(prefix="idle-hour-") as tmp:
             out = Path(tmp)
             with Lab.for_output(None, out, args.seed, False, print, 1) as lab:
-                cell = for_idling(_soak(hold(lab.cell, args.seconds)))
+                cell = with_controller(for_idling(_soak(hold(lab.cell, args.seconds))), **changes)
                 t0 = time.perf_counter()
                 run = lab.run(Case("idle_hour", "idle settings", cell, args.seconds), out)
                 result["wall_s"] = round(time.perf_counter() - t0, 1)

@@ -134,12 +134,15 @@ controller:
   feedback_leak_per_s: 0.2
   slack_weight: 1.0e6
   rotation_weight: 0.01         # yaw momentum weight relative to translation: translation first
-  # Long idling and many repetitions (docs/experiments.md, "idle"): set both of these on
-  # (homing 10 s, frame integration true); off by default, the car-dusting demo measured 3 %
-  # more sway with them on.
+  # Long idling and many repetitions (docs/experiments.md, "idle"): the idle settings are
+  # homing 10 s with limit [1.5, 1.5, 0.5], frame integration true, rest gain 0.2; off by
+  # default (with all of them the car-dusting demo measured 3 % more sway; the rest gain alone
+  # none more, see there).
   homing_time_constant_s: 0.0   # master resting: slave back to its start pose (control/homing.py); 0: off
   feedback_frame_integration: false  # integrate each camera sample over its own span (feedback.py)
   homing_momentum_limit: [0.3, 0.3, 0.1]  # N s, N s, N m s the homing may push the platform with
+  homing_while_moving: false    # keep the homing's null-space part during the task
+  feedback_rest_gain: 1.0       # feedback gain while the master rests in camera noise (control/rest.py); 1: off
   observer: false               # sway observer (control/observer.py); needs camera.latency_ms right
   # Online identification of the payloads and the arms' link masses from the platform's
   # measured motion, fed into the feedforward (control/identify.py, docs/design.md section 8).

@@ -45,6 +45,10 @@ SOAK_LINK_SILENT_CYCLES = 1000
 #: Cars dusted in a row, and the pause between two (the master at rest: time to unwind).
 REPEATS = {False: 3, True: 2}
 PAUSE_S = 20.0
+#: The master's rest before the first car (the cell's own 30 s): the platform settles from its
+#: release first, as it has before every later car.  With 3 s the first car overlapped that
+#: settling, which the feedback damps with the slave, and so was not a repetition like the rest.
+CARS_REST_S = 30.0
 #: Lane angle of the wider task (the bundled car dusting uses 4 deg): sets joint 6's travel.
 WIDE_LANE_DEG = 8.0
 #: The goal: every slave joint this close to its start pose through the idle run.
@@ -200,7 +204,7 @@ def _repeated(lab: Lab, exp_dir: Path, short: bool) -> tuple[dict[str, Any], lis
     task_file = repeated_task(
         lab.cell.task.file, exp_dir / "cars_in_a_row.yaml", repeats, WIDE_LANE_DEG, PAUSE_S
     )
-    rest = 3.0
+    rest = CARS_REST_S
     cell = _soak(with_task(lab.cell, file=task_file, rest_s=rest))
     task = load_task(task_file, rest, cell.limits.master)
     duration = task.duration_s + 2.0
@@ -217,6 +221,7 @@ def _repeated(lab: Lab, exp_dir: Path, short: bool) -> tuple[dict[str, Any], lis
         "repeats": repeats,
         "lane_deg": WIDE_LANE_DEG,
         "pause_s": PAUSE_S,
+        "rest_before_first_s": rest,
         "duration_s": duration,
         "plant": DUST_SCENARIO.name,
         "runs": {},
