@@ -48,8 +48,10 @@ def featured_cell(combine: str) -> CellConfig:
             combine=combine,
             observer=True,
             homing_time_constant_s=20.0,
+            homing_while_moving=True,
             feedback_frame_integration=True,
             identification=dataclasses.replace(CELL.controller.identification, enabled=True),
+            feedback_rest_gain=0.2,
         ),
         preview=dataclasses.replace(CELL.preview, enabled=True),
     )
@@ -105,7 +107,14 @@ def test_a_step_taken_ahead_and_put_back_leaves_no_trace(model, stroke, combine)
     q = np.array(cell.slave.start_pose, dtype=float)
     qd = np.zeros(6)
     cycles = math.floor(stroke.duration_s / DT) + 200  # the strokes, then at rest again
-    seen = {"homing": 0, "observer": 0, "held": 0, "preview": 0, "bound_binds": 0}
+    seen = {
+        "homing": 0,
+        "observer": 0,
+        "held": 0,
+        "preview": 0,
+        "bound_binds": 0,
+        "rest_gain": 0,
+    }
     for k in range(cycles):
         t = k * DT
         q_m, qd_m, _ = stroke.sample(t)
@@ -131,6 +140,8 @@ def test_a_step_taken_ahead_and_put_back_leaves_no_trace(model, stroke, combine)
         seen["preview"] += int(want.diagnostics.preview)
         # A binding bound: the active-set shortcut (its memory is step state) or Clarabel.
         seen["bound_binds"] += int(want.diagnostics.status in ("ActiveSet", "Solved"))
+        assert plain.rest_gain is not None
+        seen["rest_gain"] += int(bool(np.any(plain.rest_gain.gain < 1.0)))
     # Each feature did its work in this run, so the comparison covered its state.
     assert all(n > 20 for n in seen.values()), seen
 
@@ -139,6 +150,8 @@ def _step_graph(comp: Compensator) -> list[Any]:
     """Every object a compensator step reaches that holds state of its own."""
     objs = [comp, comp.feedback, comp.qp]
     objs += [o for o in (comp.homing, comp.observer, comp.preview) if o is not None]
+    objs += [comp._master_rest] + ([comp.rest_gain] if comp.rest_gain is not None else [])
+    objs += [comp.homing._rest] if comp.homing is not None else []
     return objs
 
 

@@ -125,6 +125,8 @@ class Compensator:
         "_observed_frame",
         "feedback",
         "homing",
+        "rest_gain",
+        "_master_rest",
         "observer",
         "preview",
         "qp",

@@ -58,7 +58,7 @@ class PostureHoming:
     """The homing velocity of one cycle (module docstring); ``reset`` sets the home pose."""
 
     # What a step carries to the next, and what it does not (control/carry.py).
-    STEP_STATE = ("_z_rate", "_home", "_rest_for_s", "last_momentum")
+    STEP_STATE = ("_z_rate", "_home", "_rest", "_share", "last_momentum")
     NOT_STEP_STATE = (
         "selection",
         "_to_z",
@@ -66,6 +66,7 @@ class PostureHoming:
         "momentum_limit",
         "max_rate",
         "smoothing_s",
+        "while_moving",
     )
 
     def __init__(

@@ -56,6 +56,10 @@ class MasterRest:
     """Whether the master has rested (commanded rates below ``MASTER_REST_RATE``) for
     ``REST_DWELL_S``; ``step`` once per slave cycle."""
 
+    # What a step carries to the next (control/carry.py).
+    STEP_STATE = ("rest_for_s",)
+    NOT_STEP_STATE = ()
+
     def __init__(self) -> None:
         self.rest_for_s = 0.0
 
@@ -70,6 +74,10 @@ class MasterRest:
 
 class NoiseFloorGain:
     """The feedback's per-axis gain factor at rest (module docstring)."""
+
+    # What a step carries to the next, and what it does not (control/carry.py).
+    STEP_STATE = ("gain", "evidence", "_mean", "_frame")
+    NOT_STEP_STATE = ("rest_gain", "_inv_var")
 
     def __init__(self, rest_gain: float, camera_noise: ArrayLike) -> None:
         if not (0.0 < rest_gain <= 1.0):
