@@ -85,7 +85,9 @@ IDLE_SETTINGS: dict[str, Any] = {
     "homing_time_constant_s": 10.0,
     "feedback_frame_integration": True,
     "feedback_rest_gain": 0.2,
-    "homing_while_moving": True,
+    # Measured and left off: during the task the null-space homing took A5 7 deg closer to its
+    # limit for no gain elsewhere (docs/experiments.md, "idle").
+    "homing_while_moving": False,
     "homing_momentum_limit": (1.5, 1.5, 0.5),
 }
 
