@@ -136,8 +136,8 @@ controller:
   rotation_weight: 0.01         # yaw momentum weight relative to translation: translation first
   # Long idling and many repetitions (docs/experiments.md, "idle"): the idle settings are
   # homing 10 s with limit [1.5, 1.5, 0.5], frame integration true, rest gain 0.2; off by
-  # default (with all of them the car-dusting demo measured 3 % more sway; the rest gain alone
-  # none more, see there).
+  # default (with all of them the cars measured 8-11 % more sway while the master moves; the
+  # rest gain alone was no worse on the demo, see there).
   homing_time_constant_s: 0.0   # master resting: slave back to its start pose (control/homing.py); 0: off
   feedback_frame_integration: false  # integrate each camera sample over its own span (feedback.py)
   homing_momentum_limit: [0.3, 0.3, 0.1]  # N s, N s, N m s the homing may push the platform with
