@@ -22,7 +22,6 @@ import yaml
 from rsi_controller.analysis import plots
 from rsi_controller.analysis.metrics import platform_metrics
 from rsi_controller.config import CellConfig
-from rsi_controller.experiments.idle import SOAK_LINK_SILENT_CYCLES
 from rsi_controller.experiments.lab import SHORT, Case, CaseRun, Lab, header, write_metrics
 from rsi_controller.experiments.scenarios import DUST_SCENARIO, dusting, hold, tasks_dir, with_task
 
@@ -40,6 +39,10 @@ GOAL_FACTOR = 2.0
 NO_WORSE = 1.05
 #: The camera is lost for this window of the run (s), full and ``--short``.
 CAMERA_LOST_S = {False: (40.0, 55.0), True: (3.0, 4.0)}
+#: Link silence (cycles) that ends a run: 6 s rides through a stall of the shared host and stays
+#: below the session's 10 s wait for the controller after the emulator ends (the idle soaks'
+#: 1000 cycles, 12 s, outlast it: a run whose end is not a clean stop then times out).
+LINK_SILENT_CYCLES = 500
 #: Summaries per second in the identifying runs' logs (the estimate's convergence).
 SUMMARY_PERIOD_S = 0.25
 
@@ -87,8 +90,8 @@ def run_identify(lab: Lab, exp_dir: Path) -> dict[str, Any]:
     settle = SETTLE_S[short]
     cell, duration = dusting(lab, rest_s=plan.robust_rest_s)
     # These runs measure residuals, not link supervision: a stall of the shared host longer
-    # than the cell's 300 ms must not end them (as for the idle experiment's long runs).
-    safety = dataclasses.replace(cell.safety, link_silent_cycles=SOAK_LINK_SILENT_CYCLES)
+    # than the cell's 300 ms must not end them (see LINK_SILENT_CYCLES).
+    safety = dataclasses.replace(cell.safety, link_silent_cycles=LINK_SILENT_CYCLES)
     cell = dataclasses.replace(cell, safety=safety)
     if short:
         duration = plan.robust_duration_s
