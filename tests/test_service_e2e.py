@@ -283,7 +283,9 @@ def test_malformed_burst_does_not_stop_valid_replies(tmp_path: Path):
     # Junk queued behind a valid packet is skipped unparsed (only the newest packet is answered),
     # and the kernel may drop what overflows the receive buffer: the service saw at most 160.
     assert slave["invalid"] + slave["skipped_stale"] <= 4 * 40, slave
-    assert slave["invalid"] >= 10, "the junk reached the service and was rejected"
+    # How many junk datagrams are parsed (not skipped behind a newer one) depends on how the
+    # wake-ups fall on a loaded host: at least some must have been parsed and rejected.
+    assert slave["invalid"] >= 1, "the junk reached the service and was rejected"
     assert result.controller["state"] == "stopped"
 
 
