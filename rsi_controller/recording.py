@@ -1,9 +1,14 @@
 """The recording file format: what ``service.recorder`` writes and every reader opens.
 
-A recording is one Parquet file: one row per cycle and link, flat scalar columns in SI units
-named after what they hold (``q_actual_a3_rad``), so pandas, DuckDB, Polars or PlotJuggler open
-it without this package; the header (run, cell, the links) is the file's key-value metadata
-under ``rsi_controller``. In memory the rows are one structured numpy dtype (``ROW``), which
+A recording is one or more Parquet files: one row per cycle and link, flat scalar columns in SI
+units named after what they hold (``q_actual_a3_rad``), so pandas, DuckDB, Polars or PlotJuggler
+open it without this package; the header (run, cell, the links, the recording's id) is each
+file's key-value metadata under ``rsi_controller``. A long recording is split into parts: the
+named file (``NAME.controller.parquet``) holds the first rows, then ``NAME.part001.controller.parquet``,
+``NAME.part002...`` the next ones, each a complete Parquet file with the same schema and header
+(a Parquet writer keeps every row group's metadata until its file closes, and the footer that
+makes a file readable is written only then: parts bound both the memory and what a kill loses).
+``recording_parts`` finds them from the first name and ``read_recording`` reads them as one. In memory the rows are one structured numpy dtype (``ROW``), which
 the writer fills and ``read_recording`` gives back. Kept apart from the writer so that the
 analysis and the experiments read recordings without the service's I/O shell.
 """
@@ -11,6 +16,7 @@ analysis and the experiments read recordings without the service's I/O shell.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -133,16 +139,84 @@ def read_header(path: Path | str) -> dict[str, Any]:
     return header
 
 
-def read_recording(path: Path | str) -> tuple[dict[str, Any], np.ndarray]:
-    """(header, rows as ``ROW``) of a recording; raises ValueError for a file that is not one."""
+def _base_and_extension(path: Path) -> tuple[str, str]:
+    name = path.name
+    if name.endswith(SUFFIX):
+        return name[: -len(SUFFIX)], SUFFIX
+    return path.stem, path.suffix
+
+
+def part_path(path: Path | str, index: int) -> Path:
+    """The file of part ``index`` of the recording named ``path`` (part 0 is ``path`` itself)."""
+    path = Path(path)
+    if index == 0:
+        return path
+    base, ext = _base_and_extension(path)
+    return path.with_name(f"{base}.part{index:03d}{ext}")
+
+
+def free_name(path: Path | str, n: int) -> Path:
+    """The ``n``-th alternative name for a recording whose name is taken: ``NAME-n`` + suffix."""
+    path = Path(path)
+    base, ext = _base_and_extension(path)
+    return path.with_name(f"{base}-{n}{ext}")
+
+
+def recording_parts(path: Path | str) -> list[Path]:
+    """The files of the recording named ``path`` in order: ``path``, then its parts by number.
+
+    The parts are whatever exists beside ``path`` under a part name; ``read_recording`` keeps
+    only those carrying the same recording id as ``path``.
+    """
+    path = Path(path)
+    base, ext = _base_and_extension(path)
+    pattern = re.compile(re.escape(base) + r"\.part(\d{3,})" + re.escape(ext))
+    found: list[tuple[int, Path]] = []
+    if path.parent.is_dir():
+        for p in path.parent.iterdir():
+            m = pattern.fullmatch(p.name)
+            if m:
+                found.append((int(m[1]), p))
+    return [path] + [p for _, p in sorted(found)]
+
+
+def _read_table(path: Path) -> pa.Table:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    header = read_header(path)
     try:
-        table = pq.read_table(path)
+        return pq.read_table(path)
     except (OSError, pa.ArrowException) as exc:
         raise ValueError(f"{path}: unreadable recording ({exc})") from None
+
+
+def read_table(path: Path | str) -> pa.Table:
+    """All parts of a recording as one Arrow table, in order; ValueError for a file not one.
+
+    A part file whose header carries another recording's id is not this recording's and is
+    left out; a part that cannot be read (cut short by a kill, say) is an error naming it.
+    """
+    import pyarrow as pa
+
+    first, *rest = recording_parts(path)
+    header = read_header(first)
+    tables = [_read_table(first)]
+    for part in rest:
+        other = read_header(part)
+        if other.get("recording") != header.get("recording") or "recording" not in header:
+            continue
+        tables.append(_read_table(part))
+    try:
+        return pa.concat_tables(tables)
+    except pa.ArrowException as exc:
+        raise ValueError(f"{path}: parts of differing schema ({exc})") from None
+
+
+def read_recording(path: Path | str) -> tuple[dict[str, Any], np.ndarray]:
+    """(header, rows as ``ROW``) of a recording, every part of it in order; raises ValueError
+    for a file that is not one."""
+    header = read_header(path)
+    table = read_table(path)
     rows = np.zeros(table.num_rows, dtype=ROW)
     try:
         for name in FIELDS:
@@ -183,8 +257,12 @@ __all__ = [
     "ROW",
     "SUFFIX",
     "column_names",
+    "free_name",
+    "part_path",
     "read_header",
     "read_recording",
+    "read_table",
+    "recording_parts",
     "schema",
     "to_table",
 ]

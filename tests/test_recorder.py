@@ -75,7 +75,7 @@ def test_a_recording_never_overwrites_an_earlier_one(tmp_path: Path):
     second = open_recording(path, cell)
     fill(second, 7)
     second.close()
-    assert second.path == tmp_path / "run.controller-1.parquet"
+    assert second.path == tmp_path / "run-1.controller.parquet"  # the suffix kept whole
     assert read_recording(path)[0]["run"] == "first" and read_recording(path)[1].size == 5
     assert read_recording(second.path)[1].size == 7
 
@@ -112,3 +112,90 @@ def test_a_recording_cut_short_is_a_clear_error(tmp_path: Path):
     cut.write_bytes(data[: len(data) // 2])  # a killed process leaves no footer
     with pytest.raises(ValueError, match="not a recording"):
         read_recording(cut)
+
+
+def test_a_long_recording_rolls_over_into_parts_read_back_as_one(tmp_path: Path):
+    from rsi_controller.recording import recording_parts
+
+    path = tmp_path / "long.controller.parquet"
+    rec = Recorder(
+        path, chunk_rows=10, pool=12, meta={"run": "long"}, part_row_groups=3
+    )  # pool: no drops
+    fill(rec, 105)  # 11 row groups (the last one short): parts of 3, 3, 3, 2 groups
+    rec.close()
+    names = [p.name for p in recording_parts(path)]
+    assert names == [
+        "long.controller.parquet",
+        "long.part001.controller.parquet",
+        "long.part002.controller.parquet",
+        "long.part003.controller.parquet",
+    ]
+    assert rec.parts == recording_parts(path)
+    # Each part is a complete Parquet file of the same schema, none above the bound.
+    groups = [pq.ParquetFile(p).metadata.num_row_groups for p in rec.parts]
+    assert groups == [3, 3, 3, 2]
+    assert rec.most_row_groups_open == 3
+    schemas = {pq.read_schema(p) for p in rec.parts}
+    assert len(schemas) == 1
+    assert sum(pq.read_table(p).num_rows for p in rec.parts) == 105
+    header, rows = read_recording(path)
+    assert header["run"] == "long"
+    assert list(rows["ipoc"]) == list(range(1000, 1105))
+    np.testing.assert_allclose(rows["q_cmd"][104], np.arange(6) * 0.1 + 104)
+
+
+def test_a_second_recording_of_that_name_leaves_the_first_ones_parts_alone(tmp_path: Path):
+    from e2e_helpers import write_cell
+
+    from rsi_controller.service.runtime import open_recording
+
+    path = tmp_path / "run.controller.parquet"
+    first = Recorder(path, chunk_rows=10, pool=6, meta={"run": "first"}, part_row_groups=2)
+    fill(first, 50)
+    first.close()
+    before = {p: p.read_bytes() for p in first.parts}
+    assert len(before) == 3
+    cell = write_cell(tmp_path)
+    second = open_recording(path, cell)
+    fill(second, 50)
+    second.close()
+    assert second.path == tmp_path / "run-1.controller.parquet"
+    assert {p: p.read_bytes() for p in first.parts} == before
+    assert not set(second.parts) & set(first.parts)
+    assert list(read_recording(path)[1]["ipoc"]) == list(range(1000, 1050))
+    assert read_recording(second.path)[1].size == 50
+    # The first file gone, its parts left: the name is still refused rather than mixed.
+    path.unlink()
+    with pytest.raises(FileExistsError, match="part001"):
+        Recorder(path)
+
+
+def test_a_file_bearing_a_part_name_but_not_of_this_recording_is_left_out(tmp_path: Path):
+    path = tmp_path / "run.controller.parquet"
+    rec = Recorder(path, chunk_rows=10, meta={"run": "ours"}, part_row_groups=1)
+    fill(rec, 10)  # one full group: the first file closes, no part opened yet
+    stranger = Recorder(tmp_path / "other.controller.parquet", chunk_rows=10)
+    fill(stranger, 10)
+    stranger.close()
+    (tmp_path / "other.controller.parquet").rename(tmp_path / "run.part001.controller.parquet")
+    fill(rec, 10)  # takes part 2: part 1's name is taken, and is not overwritten
+    rec.close()
+    assert [p.name for p in rec.parts] == [
+        "run.controller.parquet",
+        "run.part002.controller.parquet",
+    ]
+    assert list(read_recording(path)[1]["ipoc"]) == list(range(1000, 1010)) * 2
+
+
+def test_a_killed_recording_keeps_its_closed_parts_readable(tmp_path: Path):
+    path = tmp_path / "kill.controller.parquet"
+    rec = Recorder(path, chunk_rows=10, pool=6, part_row_groups=2)
+    fill(rec, 45)  # 4 full chunks written: two parts closed; the open one holds nothing yet
+    rec.close()
+    # As if killed while writing part 2: that file has no footer.
+    cut = rec.parts[-1]
+    cut.write_bytes(cut.read_bytes()[:20])
+    for part in rec.parts[:-1]:
+        assert pq.ParquetFile(part).metadata.num_rows == 20
+    with pytest.raises(ValueError, match="part002"):
+        read_recording(path)

@@ -181,6 +181,7 @@ def run_sample(task: SampleTask) -> dict[str, Any]:
     from rsi_controller.experiments.lab import run_metrics, with_controller
     from rsi_controller.experiments.ports import cell_on_free_ports
     from rsi_controller.experiments.scenarios import with_task
+    from rsi_controller.recording import recording_parts
     from rsi_controller.service.session import RunSpec, run_session
 
     with tempfile.TemporaryDirectory(prefix="rsi-mc-") as tmp_name:
@@ -210,7 +211,11 @@ def run_sample(task: SampleTask) -> dict[str, Any]:
         )
         metrics = run_metrics(cell, result)
         files = {
-            "controller.parquet": result.recording.read_bytes(),
+            # Every part of the recording, keyed by its name after the run's.
+            **{
+                part.name[len(task.name) + 1 :]: part.read_bytes()
+                for part in recording_parts(result.recording)
+            },
             "truth.parquet": result.truth.read_bytes(),
             "log": result.log.read_bytes(),
         }

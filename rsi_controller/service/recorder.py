@@ -7,14 +7,23 @@ row group: one vectorised Arrow call per column, then zstd and the write in Arro
 the GIL released (``benchmarks/bench_recorder.py`` measures what it costs a thread beside it).
 The file format and its reader are ``rsi_controller.recording``.
 
-A recording never replaces an earlier one: the file is created exclusively (FileExistsError
-when the name is taken; ``runtime.open_recording`` then picks a free name beside it).
+After ``part_row_groups`` row groups the writer thread closes the file (its footer written, the
+part readable on its own) and the next chunk opens the next part. A Parquet writer keeps the
+metadata of every row group it wrote until it closes (~44 kB per 1000-row group here), so a
+single file grew the service by ~26 MB an hour; parts bound that to one part's worth, and a
+kill loses at most the open part instead of the whole recording. The default, 50 groups, is
+~5 minutes at 1000-row groups with both links on a 12 ms cycle.
+
+A recording never replaces an earlier one: every part is created exclusively, and a name whose
+first file or any part file exists is refused (FileExistsError; ``runtime.open_recording`` then
+picks a free name beside it).
 """
 
 from __future__ import annotations
 
 import queue
 import threading
+import uuid
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -25,10 +34,16 @@ from rsi_controller.recording import (
     LINKS,
     ROW,
     SUFFIX,
+    free_name,
+    part_path,
     read_recording,
+    recording_parts,
     schema,
     to_table,
 )
+
+#: Row groups per part file (see the module's docstring).
+PART_ROW_GROUPS = 50
 
 
 class Recorder:
@@ -38,17 +53,30 @@ class Recorder:
         chunk_rows: int = 1000,
         pool: int = 4,
         meta: dict[str, Any] | None = None,
+        part_row_groups: int = PART_ROW_GROUPS,
     ) -> None:
         import pyarrow as pa
-        import pyarrow.parquet as pq
 
+        if part_row_groups < 1:
+            raise ValueError(f"part_row_groups must be at least 1, not {part_row_groups}")
         self._arrow_error = pa.ArrowException
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        stray = recording_parts(self.path)[1:]
+        if stray:  # parts of an earlier recording of this name, whose first file may be gone
+            raise FileExistsError(f"{stray[0]}: a part of an earlier recording of this name")
+        # The id tells this recording's parts from any other file that happens to bear a part name.
+        self.schema = schema({**(meta or {}), "recording": uuid.uuid4().hex})
+        self.part_row_groups = part_row_groups
+        #: Every file of this recording so far, in order (``path`` first).
+        self.parts: list[Path] = []
+        self._file: BinaryIO | None = None
+        self._writer: Any = None
+        self._groups_open = 0
+        #: The most row groups one open writer held (what it keeps in memory is proportional).
+        self.most_row_groups_open = 0
         # "x": an earlier recording is never overwritten (FileExistsError; see open_recording).
-        self._file: BinaryIO = self.path.open("xb")
-        self.schema = schema(meta or {})
-        self._writer = pq.ParquetWriter(self._file, self.schema, compression="zstd")
+        self._open_part(exclusive_name=True)
         self._free: queue.Queue[np.ndarray] = queue.Queue()
         for _ in range(pool):
             self._free.put(np.zeros(chunk_rows, dtype=ROW))
@@ -78,6 +106,48 @@ class Recorder:
             self._chunk = None
         return r  # type: ignore[no-any-return]
 
+    def _open_part(self, exclusive_name: bool = False) -> None:
+        import pyarrow.parquet as pq
+
+        index = len(self.parts)
+        while True:
+            path = part_path(self.path, index)
+            try:
+                fh = path.open("xb")
+                break
+            except FileExistsError:
+                if exclusive_name:
+                    raise
+                # Not ours (our parts' names are never reused): leave it, take the next number.
+                index += 1
+        try:
+            self._writer = pq.ParquetWriter(fh, self.schema, compression="zstd")
+        except BaseException:
+            fh.close()
+            raise
+        self._file = fh
+        self.parts.append(path)
+        self._groups_open = 0
+
+    def _close_part(self) -> None:
+        writer, fh = self._writer, self._file
+        self._writer = self._file = None
+        if writer is None or fh is None:
+            return
+        try:
+            writer.close()  # the footer: from here the part is readable on its own
+        finally:
+            fh.close()
+
+    def _write(self, rows: np.ndarray) -> None:
+        if self._writer is None:
+            self._open_part()
+        self._writer.write_table(to_table(rows, self.schema))
+        self._groups_open += 1
+        self.most_row_groups_open = max(self.most_row_groups_open, self._groups_open)
+        if self._groups_open >= self.part_row_groups:
+            self._close_part()  # the next part opens with the next chunk, not empty at close
+
     def _run(self) -> None:
         while True:
             item = self._full.get()
@@ -85,7 +155,7 @@ class Recorder:
                 break
             chunk, n = item
             try:
-                self._writer.write_table(to_table(chunk[:n], self.schema))
+                self._write(chunk[:n])
             except (OSError, self._arrow_error):
                 # A full disk must not stop the service: the rows are lost and counted.
                 self.write_errors += 1
@@ -98,10 +168,17 @@ class Recorder:
             self._chunk = None
         self._full.put(None)
         self._thread.join()
-        try:
-            self._writer.close()
-        finally:
-            self._file.close()
+        self._close_part()
 
 
-__all__ = ["FORMAT", "LINKS", "ROW", "SUFFIX", "Recorder", "read_recording"]
+__all__ = [
+    "FORMAT",
+    "LINKS",
+    "PART_ROW_GROUPS",
+    "ROW",
+    "SUFFIX",
+    "Recorder",
+    "free_name",
+    "read_recording",
+    "recording_parts",
+]

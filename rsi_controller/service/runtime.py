@@ -34,7 +34,7 @@ from rsi_controller.config import CellConfig
 from rsi_controller.service.core import ServiceCore
 from rsi_controller.service.logs import RateLimiter, get_logger
 from rsi_controller.service.realtime import RealtimeSetup, event_loop_choice
-from rsi_controller.service.recorder import Recorder
+from rsi_controller.service.recorder import Recorder, free_name
 from rsi_controller.service.systemd import Notifier
 
 if TYPE_CHECKING:
@@ -442,7 +442,7 @@ def open_recording(path: Path, cell: CellConfig) -> Recorder:
                 meta={"cell": str(cell.source)},
             )
         except FileExistsError:
-            candidate = path.with_name(f"{path.stem}-{n}{path.suffix}")
+            candidate = free_name(path, n)
             continue
         if candidate != path:
             get_logger(service="rsi-controller").warning(

@@ -24,7 +24,7 @@ from typing import Any
 from rsi_controller.config import CellConfig
 from rsi_controller.service import SessionError, logs
 from rsi_controller.service.core import ServiceCore
-from rsi_controller.service.recorder import SUFFIX, Recorder
+from rsi_controller.service.recorder import SUFFIX, Recorder, recording_parts
 from rsi_controller.service.runtime import Service
 
 
@@ -84,7 +84,8 @@ async def _run(spec: RunSpec, progress: Callable[[str], None] | None) -> RunResu
     truth = out / f"{spec.name}.truth.parquet"
     summary_path = out / f"{spec.name}.emulator.json"
     log_path = out / f"{spec.name}.log"
-    for stale in (truth, summary_path, rec_path):  # this run's own outputs, from a rerun
+    # This run's own outputs, from a rerun (every part of its recording).
+    for stale in (truth, summary_path, *recording_parts(rec_path)):
         stale.unlink(missing_ok=True)
     log_file = log_path.open("w", encoding="utf-8")
     writer = logs.configure("json", spec.cell.service.log_level, stream=log_file)
