@@ -199,3 +199,16 @@ def test_a_killed_recording_keeps_its_closed_parts_readable(tmp_path: Path):
         assert pq.ParquetFile(part).metadata.num_rows == 20
     with pytest.raises(ValueError, match="part002"):
         read_recording(path)
+
+
+def test_the_report_reads_every_part_of_a_recording(tmp_path: Path):
+    from rsi_controller.analysis.report import report_one
+
+    path = tmp_path / "parts.controller.parquet"
+    rec = Recorder(path, chunk_rows=10, pool=8, meta={"run": "parts"}, part_row_groups=2)
+    fill(rec, 70)
+    rec.close()
+    assert len(rec.parts) == 4
+    (tmp_path / "report").mkdir()
+    out = report_one(path, tmp_path / "report")
+    assert out["rows"] == 70 and out["run"] == "parts"
