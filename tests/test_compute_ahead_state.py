@@ -146,6 +146,32 @@ def test_a_step_taken_ahead_and_put_back_leaves_no_trace(model, stroke, combine)
     assert all(n > 20 for n in seen.values()), seen
 
 
+def test_a_step_taken_ahead_and_adopted_on_its_last_use_is_the_plain_step(model, stroke):
+    """The reply path's use of a step computed ahead: restored once, without a second copy."""
+    cell = featured_cell("qp")
+    ahead, plain = twins(cell, model, stroke)
+    q, qd = np.array(cell.slave.start_pose, dtype=float), np.zeros(6)
+    for k in range(300):
+        t = k * DT
+        q_m, qd_m, _ = stroke.sample(t)
+        inputs = SlaveInputs(q_m, qd_m, q, qd, estimate(k), 1.0, task_t_s=t)
+        before = ahead.state()
+        got = ahead.step(inputs, DT)
+        after = ahead.state()
+        ahead.restore(before)
+        ahead.restore(after, last_use=True)
+        want = plain.step(inputs, DT)
+        assert got.increment.tobytes() == want.increment.tobytes(), k
+        assert ahead.revision == plain.revision == after.revision, k
+        diffs = differences(ahead, plain)
+        assert not diffs, (k, diffs[:5])
+        q, qd = q + want.increment, want.qd
+    # Taken over, not copied: the compensator now holds the saved arrays themselves.
+    saved = dict(after.saved.values)
+    arrays = [n for n, v in saved.items() if isinstance(v, np.ndarray)]
+    assert arrays and all(getattr(ahead, n) is saved[n] for n in arrays)
+
+
 def _step_graph(comp: Compensator) -> list[Any]:
     """Every object a compensator step reaches that holds state of its own."""
     objs = [comp, comp.feedback, comp.qp]

@@ -65,15 +65,18 @@ def save(obj: Any) -> Saved:
     return Saved(type(obj), tuple((name, _copy(getattr(obj, name))) for name in obj.STEP_STATE))
 
 
-def restore(obj: Any, saved: Saved) -> None:
-    """Put ``obj`` back to ``saved`` (copies again, so ``saved`` can be restored once more)."""
+def restore(obj: Any, saved: Saved, *, last_use: bool = False) -> None:
+    """Put ``obj`` back to ``saved`` (copies again, so ``saved`` can be restored once more).
+
+    ``last_use``: ``saved`` is never used again, so its copies are handed over as they are
+    (no second copy: this is the reply path's restore of a step computed ahead)."""
     if saved.owner is not type(obj):
         raise TypeError(f"state of a {saved.owner.__name__} given to a {type(obj).__name__}")
     for name, value in saved.values:
         if isinstance(value, Saved):
-            restore(getattr(obj, name), value)
+            restore(getattr(obj, name), value, last_use=last_use)
         else:
-            setattr(obj, name, _copy(value))
+            setattr(obj, name, value if last_use else _copy(value))
 
 
 __all__ = ["Saved", "restore", "save"]

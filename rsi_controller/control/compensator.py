@@ -224,9 +224,10 @@ class Compensator:
         """What a :meth:`step` carries to the next, so a step computed ahead can be taken back."""
         return CompensatorState(carry.save(self), self.revision)
 
-    def restore(self, state: CompensatorState) -> None:
-        """Back to a :meth:`state` (it stays usable: restore copies)."""
-        carry.restore(self, state.saved)
+    def restore(self, state: CompensatorState, *, last_use: bool = False) -> None:
+        """Back to a :meth:`state` (it stays usable: restore copies, unless ``last_use`` says
+        it is never used again: then its arrays are taken over as they are)."""
+        carry.restore(self, state.saved, last_use=last_use)
         self.revision = state.revision
         self._sync_model()
 

@@ -226,7 +226,10 @@ def use_ahead(
         core.task_t = ahead.task_t
     else:
         assert ahead.command is not None and ahead.compensator_after is not None
-        core.compensator.restore(ahead.compensator_after)
+        # The state computed ahead is this Ahead's alone and the Ahead is spent (``_decide``
+        # cleared it): its arrays are taken over without a second copy.
+        core.compensator.restore(ahead.compensator_after, last_use=True)
+        ahead.compensator_after = None
         core.feedback_scale = ahead.feedback_scale
         core._take_slave_diagnostics(ahead.command)
     return result
