@@ -32,7 +32,11 @@ def reference_advance(
 
 @pytest.mark.parametrize("delay_cycles", [0, 1, 3])
 @pytest.mark.parametrize("limited", [True, False])
-def test_the_tracker_matches_the_array_form_bit_for_bit(delay_cycles: int, limited: bool) -> None:
+@pytest.mark.parametrize("prepared", [False, True])
+def test_the_tracker_matches_the_array_form_bit_for_bit(
+    delay_cycles: int, limited: bool, prepared: bool
+) -> None:
+    """Also with the next prediction prepared ahead (most cycles, some twice, some not)."""
     rng = np.random.default_rng(delay_cycles + 10 * limited)
     model = ServoModel(
         cycle_s=0.012,
@@ -53,6 +57,11 @@ def test_the_tracker_matches_the_array_form_bit_for_bit(delay_cycles: int, limit
         if k % 50 == 25:
             setpoint = setpoint + rng.uniform(-0.5, 0.5, 6)
         setpoints.append(setpoint.copy())
+        if prepared and k % 5:
+            for _ in range(1 + (k % 7 == 0)):
+                tracker.prepare()
+            # Preparing predicts the next cycle; the current prediction stands until then.
+            assert np.array_equal(tracker.q, q) and np.array_equal(tracker.qd, qd)
         q, qd = reference_advance(model, setpoints, q, qd)
         got = tracker.advance(setpoint)
         assert np.array_equal(got, q) and np.array_equal(tracker.q, q)

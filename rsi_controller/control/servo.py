@@ -54,6 +54,7 @@ class ServoTracker:
         if len(self._vmax) != q.size or len(self._amax) != q.size:
             raise ValueError(f"servo model limits for {q.size} axes expected, got {model!r}")
         self._fractions = [i / SUBSTEPS for i in range(1, SUBSTEPS + 1)]
+        self._prepared: tuple[list[float], list[float]] | None = None  # see prepare()
 
     @property
     def q(self) -> FloatArray:
@@ -65,22 +66,42 @@ class ServoTracker:
         """Their predicted velocity (rad/s)."""
         return np.array(self._qd)
 
+    def prepare(self) -> None:
+        """Compute the next :meth:`advance`'s prediction now (off the reply path).
+
+        The cycle that ends next moves the drives towards setpoints adopted before it, never
+        towards the one that cycle's own advance adds: the prediction is known a cycle early.
+        It stands until the next :meth:`advance`, the only thing that changes the model."""
+        q, qd = self._integrate(self._q.copy(), self._qd.copy(), shift=1)
+        self._prepared = (q, qd)
+
     def advance(self, setpoint: ArrayLike) -> FloatArray:
-        """One KRC cycle ended with ``setpoint`` in force; returns the predicted next AIPos.
+        """One KRC cycle ended with ``setpoint`` in force; returns the predicted next AIPos."""
+        prepared, self._prepared = self._prepared, None
+        self._setpoints.append(np.asarray(setpoint, dtype=float).tolist())
+        if prepared is not None:
+            self._q, self._qd = prepared
+        else:
+            self._integrate(self._q, self._qd, shift=0)
+        return np.array(self._q)
+
+    def _integrate(
+        self, q_out: list[float], qd_out: list[float], shift: int
+    ) -> tuple[list[float], list[float]]:
+        """The drives over one cycle, ``q_out``/``qd_out`` updated in place; ``shift`` 1: the
+        cycle after the newest setpoint is added (taken one place earlier in the queue).
 
         Plain floats, axis by axis: six axes and six substeps are hundreds of tiny operations,
         several times cheaper than as many numpy calls (this runs for every packet of a
         streamed arm).  The arithmetic is the array form's, in the same order."""
         m = self.model
-        self._setpoints.append(np.asarray(setpoint, dtype=float).tolist())
         # The cycle that just ended moved the drives towards the setpoint adopted 1 + delay
         # cycles before it ended (the newest, adopted now, is theirs 1 + delay cycles later).
-        older = self._setpoints[-3 - m.delay_cycles]
-        newer = self._setpoints[-2 - m.delay_cycles]
+        older = self._setpoints[-3 - m.delay_cycles + shift]
+        newer = self._setpoints[-2 - m.delay_cycles + shift]
         h = m.cycle_s / SUBSTEPS
         gain = 1.0 / (m.lag_s + h)
         fractions = self._fractions
-        q_out, qd_out = self._q, self._qd
         for j, (o, d, vm, am) in enumerate(
             zip(older, [n - o for n, o in zip(newer, older, strict=True)], self._vmax, self._amax,
                 strict=True)
@@ -100,7 +121,7 @@ class ServoTracker:
                 q = q + 0.5 * (qd + qd1) * h
                 qd = qd1
             q_out[j], qd_out[j] = q, qd
-        return np.array(q_out)
+        return q_out, qd_out
 
     def lead(self, q_cmd: ArrayLike) -> FloatArray:
         """How far the commanded axes are ahead of the predicted actual ones (what lag explains)."""

@@ -236,8 +236,12 @@ def use_ahead(
 
 
 def after_reply(core: ServiceCore, name: str, latency_s: float) -> None:
-    """Compute the link's next command ahead, unless the service is behind."""
+    """Compute the link's next command ahead, unless the service is behind; the servo
+    model's next prediction in any case (it is exact: see ``ServoTracker.prepare``)."""
     ch = core.channels[name]
+    if ch.sync is not None and ch.sync.tracker is not None:
+        # The servo model's prediction for the next packet's following check, known now.
+        ch.sync.tracker.prepare()
     if latency_s > LATE_FRACTION * ch.link.cycle_s:
         # Behind (a stall, a starved CPU): the next packet will likely not be the one
         # expected, and a command computed ahead would be work thrown away.
