@@ -190,7 +190,8 @@ class ServiceCore:
         # offset from the pose at RSI start, so "nothing moving" is the offset already reached.
         absolute = ch.link.correction_mode == "absolute"
         correction = ch.guard.total_correction() if absolute else increment
-        reply = SensorReply(ipoc=packet.ipoc, axis_correction=tuple(correction), stop=stop)
+        # Python floats: the encoder's arithmetic and formatting on numpy scalars cost more.
+        reply = SensorReply(ipoc=packet.ipoc, axis_correction=tuple(correction.tolist()), stop=stop)
         try:
             return ch.codec.build(reply)
         except RsiError as exc:  # a non-finite slipped through: send nothing moving
