@@ -67,6 +67,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=3000, help="12 ms cycles (3000: 36 s)")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "reply_path.json")
+    ap.add_argument(
+        "--gap-ms",
+        type=float,
+        default=0.0,
+        help="sleep this long before each cycle, as the service waits for the next packet "
+        "(0: back to back, caches warm; 12: the caches and the CPU as a live 12 ms cycle finds them)",
+    )
     args = ap.parse_args(argv)
     load_before = os.getloadavg()
     base = load_cell(default_cell_path())
@@ -86,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     gc.freeze()
     clock = time.perf_counter_ns
     for k in range(args.cycles):
+        if args.gap_ms > 0:
+            time.sleep(args.gap_ms / 1000)
         t = k * DT_MS / 1000
         replies: dict[str, dict[str, bytes]] = {m: {} for m in cores}
         for mode, core in cores.items():
@@ -114,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         "command": " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])]),
         "machine": machine_facts(load_before),
         "cycles": args.cycles,
+        "gap_ms": args.gap_ms,
         "cycles_with_differing_replies": differ,
         "reply_path": {
             mode: {name: stats(v) for name, v in per.items()} for mode, per in reply_us.items()
