@@ -24,7 +24,7 @@ from rsi_controller.control.estimator import PlatformEstimate
 from rsi_controller.control.preview import PreviewTracker
 from rsi_controller.control.task import MasterTask
 from rsi_controller.dynamics import CellModel
-from rsi_controller.experiments.dusting import TIGHT_SCALE, _scaled
+from rsi_controller.experiments.dusting import with_tight_slave_boxes
 
 CELL = load_cell(default_cell_path())
 DT = CELL.slave.cycle_s
@@ -33,15 +33,8 @@ REST_S = 1.5  # longer than the homing's dwell: it engages before the strokes
 
 def featured_cell(combine: str) -> CellConfig:
     """Every optional controller feature on, the slave's boxes tight (bounds bind)."""
-    s = CELL.limits.slave
-    box = dataclasses.replace(
-        s,
-        velocity=_scaled(s.velocity, TIGHT_SCALE),
-        acceleration=_scaled(s.acceleration, TIGHT_SCALE),
-    )
     return dataclasses.replace(
-        CELL,
-        limits=dataclasses.replace(CELL.limits, slave=box),
+        with_tight_slave_boxes(CELL),
         controller=dataclasses.replace(
             CELL.controller,
             mode="ff+fb",

@@ -15,7 +15,7 @@ from rsi_controller.control.limits import LimitArrays, check_command
 from rsi_controller.control.preview import PreviewSettings, PreviewTracker, plan_preview
 from rsi_controller.control.task import MasterTask
 from rsi_controller.dynamics import CellModel
-from rsi_controller.experiments.dusting import TIGHT_SCALE, _scaled
+from rsi_controller.experiments.dusting import with_tight_slave_boxes
 
 CELL_PATH = default_cell_path()
 CELL = load_cell(CELL_PATH)
@@ -23,15 +23,8 @@ DT = CELL.slave.cycle_s
 
 
 def _tight_cell():
-    s = CELL.limits.slave
-    box = dataclasses.replace(
-        s,
-        velocity=_scaled(s.velocity, TIGHT_SCALE),
-        acceleration=_scaled(s.acceleration, TIGHT_SCALE),
-    )
     return dataclasses.replace(
-        CELL,
-        limits=dataclasses.replace(CELL.limits, slave=box),
+        with_tight_slave_boxes(CELL),
         controller=dataclasses.replace(CELL.controller, mode="ff"),
     )
 

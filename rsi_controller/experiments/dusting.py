@@ -187,6 +187,17 @@ def run_combine(lab: Lab, exp_dir: Path) -> dict[str, Any]:
     return write_metrics(exp_dir, out)
 
 
+def with_tight_slave_boxes(cell: CellConfig) -> CellConfig:
+    """``cell`` with the slave's velocity and acceleration boxes x ``TIGHT_SCALE``."""
+    s = cell.limits.slave
+    box = dataclasses.replace(
+        s,
+        velocity=_scaled(s.velocity, TIGHT_SCALE),
+        acceleration=_scaled(s.acceleration, TIGHT_SCALE),
+    )
+    return dataclasses.replace(cell, limits=dataclasses.replace(cell.limits, slave=box))
+
+
 def tight_limits_setup(lab: Lab) -> tuple[CellConfig, float, dict[str, Any]]:
     """The tight-limits case: the car-dusting manoeuvre (cut short) with the slave's velocity
     and acceleration boxes x ``TIGHT_SCALE`` in the controller's cell, on the dusting plant
@@ -195,15 +206,7 @@ def tight_limits_setup(lab: Lab) -> tuple[CellConfig, float, dict[str, Any]]:
     tight_cell, duration = dusting(
         lab, rest_s=plan.robust_rest_s, duration_s=plan.robust_duration_s
     )
-    s = tight_cell.limits.slave
-    box = dataclasses.replace(
-        s,
-        velocity=_scaled(s.velocity, TIGHT_SCALE),
-        acceleration=_scaled(s.acceleration, TIGHT_SCALE),
-    )
-    tight_cell = dataclasses.replace(
-        tight_cell, limits=dataclasses.replace(tight_cell.limits, slave=box)
-    )
+    tight_cell = with_tight_slave_boxes(tight_cell)
     plant = dict(dust_cases(lab)["ff+fb sum"].scenario or {})
     plant["initial"] = {
         "platform_xyz_mm": [20.0, -15.0, 0.0],
