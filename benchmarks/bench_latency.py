@@ -23,7 +23,13 @@ the minute; each figure is the pool of its rounds:
 
 * ``before`` (with ``--baseline-python PY``): the same command of another install (e.g. the
   previous release in its own venv), so a change's before and after are measured in the same
-  alternation, on the same machine load.
+  alternation, on the same machine load; or (with ``--baseline-set KEY=VALUE``, repeatable) this
+  install on a copy of the cell with those settings changed (e.g.
+  ``service.realtime.poll_lead_ms=0``: a feature off against on).
+
+``--fifo PRIO`` runs the client, the echo and the controller under SCHED_FIFO at ``PRIO`` (the
+busy loop of ``busy`` stays SCHED_OTHER), so other work on a shared machine preempts them less;
+the figures then say what a real-time sensor PC would see more nearly.
 
 Loads: ``idle`` (no affinity, the kernel places everything) and ``busy`` (a busy loop pinned to
 the last CPU during the case: "the other core busy"). Cycles: 12 ms and 4 ms (``#IPO_FAST``).
@@ -102,12 +108,28 @@ def _pinned(cpus: set[int] | None) -> Callable[[], None] | None:
     return lambda: os.sched_setaffinity(0, cpus)
 
 
+#: SCHED_FIFO priority of the measured processes (0: SCHED_OTHER); set from --fifo.
+FIFO_PRIORITY = 0
+
+
+def _fifo() -> Callable[[], None] | None:
+    prio = FIFO_PRIORITY
+    if prio <= 0:
+        return None
+    return lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+
+
 def _spawn(cmd: list[str], log: Path, plain_env: bool = False) -> subprocess.Popen[bytes]:
     # A baseline install finds its own code (and leaves no bytecode in its tree).
     env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"} if plain_env else _env()
     with log.open("wb") as fh:
         return subprocess.Popen(
-            cmd, cwd=str(log.parent), env=env, stdout=fh, stderr=subprocess.STDOUT
+            cmd,
+            cwd=str(log.parent),
+            env=env,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            preexec_fn=_fifo(),
         )
 
 
@@ -166,6 +188,31 @@ def make_cell(
     return path, data
 
 
+def parse_settings(items: Sequence[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` (dotted key into the cell, YAML value) -> {key: value}."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--baseline-set {item!r}: expected KEY=VALUE")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def cell_with_settings(cell: Path, settings: dict[str, Any]) -> Path:
+    """A copy of ``cell`` beside it with ``settings`` applied (the baseline of a feature)."""
+    data = yaml.safe_load(cell.read_text())
+    for key, value in settings.items():
+        *parents, leaf = key.split(".")
+        node = data
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    path = cell.with_name("cell_baseline.yaml")
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
 def _controller_log(log: Path) -> dict[str, Any]:
     stopped = None
     transitions: list[dict[str, Any]] = []
@@ -213,6 +260,7 @@ def _controller_log(log: Path) -> dict[str, Any]:
         },
         "own_late": {n: links.get(n, {}).get("late") for n in LINKS},
         "compute_ahead": stopped.get("compute_ahead"),
+        "poll_window": stopped.get("poll_window"),
         "solver": stopped.get("solver"),
         "safety_transitions": transitions,
         "realtime": realtime,
@@ -237,8 +285,17 @@ def run_case(
     if kind == "floor":
         cmd = [str(exe), "echo", str(ports[0]), str(ports[1]), sentype]
         ready = "echo: ready"
+    elif kind == "before" and baseline_python is None:  # this install, the baseline cell
+        cmd = [
+            sys.executable,
+            "-c",
+            CONTROLLER_CMD,
+            "run",
+            str(cell.with_name("cell_baseline.yaml")),
+        ]
+        cmd += ["--log-format", "json"]
+        ready = '"event": "listening"'
     elif kind == "before":
-        assert baseline_python is not None
         cmd = [str(baseline_python), "-c", CONTROLLER_CMD, "run", str(cell)]
         cmd += ["--log-format", "json"]
         ready = '"event": "listening"'
@@ -261,10 +318,16 @@ def run_case(
         str(out),
     ]
     case: dict[str, Any] = {"load_avg_before": list(os.getloadavg())}
-    responder = _spawn(cmd, log, plain_env=kind == "before")
+    responder = _spawn(cmd, log, plain_env=kind == "before" and baseline_python is not None)
     try:
         _wait_for(responder, log, ready, timeout_s=60.0)
-        client = subprocess.run(client_cmd, capture_output=True, text=True, timeout=duration_s + 30)
+        client = subprocess.run(
+            client_cmd,
+            capture_output=True,
+            text=True,
+            timeout=duration_s + 30,
+            preexec_fn=_fifo(),
+        )
         if client.returncode != 0:
             raise BenchError(f"krc_client failed: {client.stderr}")
         case["client"] = client.stderr.strip()
@@ -325,6 +388,13 @@ def print_table(entries: list[dict[str, Any]]) -> None:
     print(head)
     print("-" * len(head))
     for e in entries:
+        for kind, w in e.get("poll_window", {}).items():
+            if w:
+                print(
+                    f"{e['cycle_ms']:>3}ms {e['load']:<5} poll window ({kind}, last round): "
+                    f"{w['windows']} windows, {w['answered']} answered, {w['expired']} expired, "
+                    f"{w['spin_ms_per_window']} ms spun each, CPU {100 * (w['cpu_share'] or 0):.1f} %"
+                )
         for link in LINKS:
             for kind in [k for k in ("floor", "before", "controller") if k in e["stats"]]:
                 s = e["stats"][kind][link]
@@ -407,6 +477,21 @@ def build_parser() -> argparse.ArgumentParser:
         "alternation: the 'before' of a change, measured in the same run",
     )
     ap.add_argument(
+        "--baseline-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="the 'before' is this install on the cell with KEY (dotted, e.g. "
+        "service.realtime.poll_lead_ms) set to VALUE; repeatable",
+    )
+    ap.add_argument(
+        "--fifo",
+        type=int,
+        default=0,
+        metavar="PRIO",
+        help="run client, echo and controller under SCHED_FIFO PRIO (0: SCHED_OTHER)",
+    )
+    ap.add_argument(
         "--event-loop",
         choices=("uvloop", "asyncio"),
         default=None,
@@ -416,7 +501,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    global FIFO_PRIORITY
     args = build_parser().parse_args(argv)
+    try:
+        baseline_settings = parse_settings(args.baseline_set)
+    except ValueError as exc:
+        print(f"bench_latency: {exc}", file=sys.stderr)
+        return 2
+    if baseline_settings and args.baseline_python:
+        print("bench_latency: --baseline-set or --baseline-python, not both", file=sys.stderr)
+        return 2
+    if not 0 <= args.fifo < 100:
+        print("bench_latency: --fifo of 0..99", file=sys.stderr)
+        return 2
+    FIFO_PRIORITY = args.fifo
     try:
         cycles = [int(c) for c in args.cycles.split(",") if c.strip()]
     except ValueError:
@@ -450,6 +548,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "task": "car_dusting",
             "rest_s": REST_S,
             "event_loop": args.event_loop or "the cell's",
+            "sched_fifo": args.fifo,
+            "baseline_set": baseline_settings or None,
         },
         "results": [],
     }
@@ -466,12 +566,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         for cycle in cycles:
             for load in loads:
                 cell, data = make_cell(work_root / f"{cycle}ms_{load}", cycle, args.event_loop)
-                kinds = ("floor", "before", "controller") if args.baseline_python else KINDS
+                if baseline_settings:
+                    cell_with_settings(cell, baseline_settings)
+                with_before = args.baseline_python or baseline_settings
+                kinds = ("floor", "before", "controller") if with_before else KINDS
                 pooled: dict[str, dict[str, list[float]]] = {
                     k: {n: [] for n in LINKS} for k in kinds
                 }
                 rounds: list[dict[str, Any]] = []
                 own: dict[str, Any] = {}
+                windows: dict[str, Any] = {}
                 with _burner(ncpu - 1 if load == "busy" else None):
                     for r in range(args.rounds):
                         for kind in kinds:
@@ -499,6 +603,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                             rounds.append(summary)
                             if kind == "controller":
                                 own = case["controller_log"]["own_latency_us"]
+                            if kind != "floor":
+                                windows[kind] = case["controller_log"]["poll_window"]
                 st = {k: {n: stats(pooled[k][n]) for n in LINKS} for k in pooled}
                 doc["results"].append(
                     {
@@ -514,6 +620,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         if "before" in st
                         else None,
                         "own_latency_us": own,
+                        "poll_window": windows,
                         "rounds": rounds,
                     }
                 )

@@ -74,6 +74,13 @@ def main(argv: list[str] | None = None) -> int:
         help="sleep this long before each cycle, as the service waits for the next packet "
         "(0: back to back, caches warm; 12: the caches and the CPU as a live 12 ms cycle finds them)",
     )
+    ap.add_argument(
+        "--spin-ms",
+        type=float,
+        default=0.0,
+        help="of the gap, spend the last this long polling (busy, as the service's poll window "
+        "before a packet is due) instead of sleeping",
+    )
     args = ap.parse_args(argv)
     load_before = os.getloadavg()
     base = load_cell(default_cell_path())
@@ -94,7 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     clock = time.perf_counter_ns
     for k in range(args.cycles):
         if args.gap_ms > 0:
-            time.sleep(args.gap_ms / 1000)
+            spin_s = min(args.spin_ms, args.gap_ms) / 1000
+            time.sleep(args.gap_ms / 1000 - spin_s)
+            until = time.perf_counter() + spin_s
+            while time.perf_counter() < until:
+                pass
         t = k * DT_MS / 1000
         replies: dict[str, dict[str, bytes]] = {m: {} for m in cores}
         for mode, core in cores.items():
@@ -124,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": machine_facts(load_before),
         "cycles": args.cycles,
         "gap_ms": args.gap_ms,
+        "spin_ms": args.spin_ms,
         "cycles_with_differing_replies": differ,
         "reply_path": {
             mode: {name: stats(v) for name, v in per.items()} for mode, per in reply_us.items()
