@@ -192,3 +192,8 @@ service:
     lock_memory: true           # mlockall (the unit's LimitMEMLOCK=infinity), when permitted
     cpu_dma_latency: true       # hold /dev/cpu_dma_latency at 0 while running, when permitted
     event_loop: uvloop          # uvloop | asyncio (uvloop falls back to asyncio if not installed)
+    # Poll the sockets busily from poll_lead_ms before the next KRC packet is due until it is
+    # answered or poll_tail_ms after (0: off); the CPU cost is in the summary (poll_window).
+    poll_lead_ms: 0.3
+    poll_tail_ms: 0.5
+    poll_warm: true             # parse and encode the last packet once as the window opens

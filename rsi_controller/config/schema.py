@@ -194,6 +194,11 @@ class RealtimeConfig:
     lock_memory: bool = True  # mlockall when permitted (service/realtime.py)
     cpu_dma_latency: bool = True  # hold /dev/cpu_dma_latency at 0 when permitted
     event_loop: Literal["uvloop", "asyncio"] = "uvloop"
+    # The socket poll window around the instant the next KRC packet is due
+    # (service/poll_window.py): open this long before (0: off), close this long after.
+    poll_lead_ms: float = 0.3
+    poll_tail_ms: float = 0.5
+    poll_warm: bool = True  # parse and encode the last packet once as the window opens
 
 
 @dataclass(frozen=True)

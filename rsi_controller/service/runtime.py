@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 from rsi_controller.config import CellConfig
 from rsi_controller.service.core import ServiceCore
 from rsi_controller.service.logs import RateLimiter, get_logger
+from rsi_controller.service.poll_window import TIMER_SLACK_S, PollWindow, warm_codec
 from rsi_controller.service.realtime import RealtimeSetup, event_loop_choice
 from rsi_controller.service.recorder import Recorder, free_name
 from rsi_controller.service.systemd import Notifier
@@ -110,6 +111,8 @@ class Service:
         self.core.log = self._log
         self.socks: dict[str, socket.socket] = {}
         self.camera_sock: socket.socket | None = None
+        self.poll_window: PollWindow | None = None  # set up by run() when configured
+        self._window_timer: asyncio.TimerHandle | None = None
         self._stop_requested_at: float | None = None
         self._terminal_at: float | None = None
         self._done = asyncio.Event()
@@ -213,7 +216,8 @@ class Service:
         except Exception as again:  # the fault path itself failed: the log must still say so
             self._log("fault_path_error", level="error", where=where, error=repr(again))
 
-    def _on_krc_readable(self, name: str) -> None:
+    def _on_krc_readable(self, name: str) -> list[str]:
+        """Answer the packets waiting on ``name`` and the other links; the links answered."""
         # A tracking frame that came before this packet is taken first: the command uses the
         # newest pose, whatever order the loop reports the sockets in (one empty recv when
         # there is none). The slave's next command is not computed again here, with packets
@@ -239,6 +243,42 @@ class Service:
                 self.core.after_camera()  # the replies are out: now off the reply path
             except Exception as exc:
                 self._contain("camera after reply", exc)
+        if answered:
+            self._arm_poll_window()
+        return answered
+
+    def _arm_poll_window(self) -> None:
+        """Start the next poll window ``lead`` before the next packet is due (none: off)."""
+        window = self.poll_window
+        if window is None:
+            return
+        if self._window_timer is not None:
+            self._window_timer.cancel()
+            self._window_timer = None
+        now = self.clock()
+        due = window.next_due(now)
+        if due is not None:
+            opens_at = due - window.lead_s
+            self._window_timer = asyncio.get_running_loop().call_later(
+                max(0.0, opens_at - TIMER_SLACK_S - now), self._poll_window_opens, opens_at
+            )
+
+    def _warm_reply_path(self, name: str, data: bytes) -> None:
+        try:
+            warm_codec(self.core.channels[name].codec, data)
+        except Exception as exc:  # a warm-up is never worth a fault: off, and said once
+            assert self.poll_window is not None
+            self.poll_window.warm = None
+            self._log("poll_warm_disabled", level="warning", link=name, error=repr(exc))
+
+    def _poll_window_opens(self, opens_at: float) -> None:
+        self._window_timer = None
+        assert self.poll_window is not None
+        try:
+            self.poll_window.run(opens_at, self._on_krc_readable, self._on_camera_readable)
+        except Exception as exc:
+            self._contain("poll window", exc)
+        self._arm_poll_window()  # also after a timer that fired too early (nothing done)
 
     def _answer_newest(self, name: str) -> bool:
         """Answer the newest queued packet of ``name``, if there is one; True if answered."""
@@ -276,6 +316,8 @@ class Service:
                 )
                 return False
             self.core.on_reply_sent(name, sent - d.t_rx)
+            if self.poll_window is not None:
+                self.poll_window.note_arrival(name, d.t_rx, d.data)
             # The older ones are not parsed: those with an IPOC were packets whose cycle has
             # passed, those without one could never have been answered (junk in a flood).
             stale = sum(1 for older in datagrams[:i] if _ipoc_hint(older) >= 0)
@@ -342,6 +384,12 @@ class Service:
         else:
             self._done.set()  # a second signal: leave now
 
+    def _summary(self) -> dict[str, Any]:
+        summary = self.core.summary()
+        if self.poll_window is not None:
+            summary["poll_window"] = self.poll_window.summary(self.clock())
+        return summary
+
     def _finished(self) -> bool:
         core = self.core
         if not core.safety.terminal or not core.stop_ramps_over:
@@ -367,6 +415,17 @@ class Service:
             loop.add_reader(sock.fileno(), self._on_krc_readable, name)
         assert self.camera_sock is not None
         loop.add_reader(self.camera_sock.fileno(), self._on_camera_readable)
+        rt = self.cell.service.realtime
+        if rt.poll_lead_ms > 0:
+            self.poll_window = PollWindow(
+                lead_s=rt.poll_lead_ms / 1e3,
+                tail_s=rt.poll_tail_ms / 1e3,
+                fds={n: s.fileno() for n, s in self.socks.items()},
+                camera_fd=self.camera_sock.fileno(),
+                cycles={link.name: link.cycle_s for link in self.cell.links},
+                clock=self.clock,
+                warm=self._warm_reply_path if rt.poll_warm else None,
+            )
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.add_signal_handler(sig, self.request_stop, signal.Signals(sig).name)
@@ -398,7 +457,7 @@ class Service:
                     self.core.tick(now)
                     if now >= next_summary:
                         next_summary = now + self.cell.service.summary_period_s
-                        summary = self.core.summary()
+                        summary = self._summary()
                         self._log("summary", **summary)
                         if self.exporter is not None:
                             self.exporter.update()
@@ -414,6 +473,9 @@ class Service:
                     self.request_stop("max duration")
                     max_duration_s = None
         finally:
+            if self._window_timer is not None:
+                self._window_timer.cancel()
+                self._window_timer = None
             for sock in [*self.socks.values(), self.camera_sock]:
                 if sock is not None:
                     with contextlib.suppress(ValueError, OSError):
@@ -421,7 +483,7 @@ class Service:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                     loop.remove_signal_handler(sig)
-        final = self.core.summary()
+        final = self._summary()
         self._log("stopped", **final)
         if self.exporter is not None:
             self.exporter.update()
