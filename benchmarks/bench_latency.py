@@ -27,9 +27,10 @@ the minute; each figure is the pool of its rounds:
   install on a copy of the cell with those settings changed (e.g.
   ``service.realtime.poll_lead_ms=0``: a feature off against on).
 
-``--fifo PRIO`` runs the client, the echo and the controller under SCHED_FIFO at ``PRIO`` (the
-busy loop of ``busy`` stays SCHED_OTHER), so other work on a shared machine preempts them less;
-the figures then say what a real-time sensor PC would see more nearly.
+``--fifo PRIO`` runs the echo and the controller under SCHED_FIFO at ``PRIO`` and the client two
+above it (the KRCs are machines of their own: nothing the controller does may hold up their
+packets; the busy loop of ``busy`` stays SCHED_OTHER), so other work on a shared machine
+preempts them less; the figures then say what a real-time sensor PC would see more nearly.
 
 Loads: ``idle`` (no affinity, the kernel places everything) and ``busy`` (a busy loop pinned to
 the last CPU during the case: "the other core busy"). Cycles: 12 ms and 4 ms (``#IPO_FAST``).
@@ -110,12 +111,14 @@ def _pinned(cpus: set[int] | None) -> Callable[[], None] | None:
 
 #: SCHED_FIFO priority of the measured processes (0: SCHED_OTHER); set from --fifo.
 FIFO_PRIORITY = 0
+#: The client (the KRCs) runs this much above them.
+CLIENT_PRIORITY_ABOVE = 2
 
 
-def _fifo() -> Callable[[], None] | None:
-    prio = FIFO_PRIORITY
-    if prio <= 0:
+def _fifo(above: int = 0) -> Callable[[], None] | None:
+    if FIFO_PRIORITY <= 0:
         return None
+    prio = min(99, FIFO_PRIORITY + above)
     return lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
 
 
@@ -326,7 +329,7 @@ def run_case(
             capture_output=True,
             text=True,
             timeout=duration_s + 30,
-            preexec_fn=_fifo(),
+            preexec_fn=_fifo(above=CLIENT_PRIORITY_ABOVE),
         )
         if client.returncode != 0:
             raise BenchError(f"krc_client failed: {client.stderr}")
@@ -489,7 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=0,
         metavar="PRIO",
-        help="run client, echo and controller under SCHED_FIFO PRIO (0: SCHED_OTHER)",
+        help="run echo and controller under SCHED_FIFO PRIO, the client at PRIO+2 (0: SCHED_OTHER)",
     )
     ap.add_argument(
         "--event-loop",
