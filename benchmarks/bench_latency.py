@@ -396,7 +396,8 @@ def print_table(entries: list[dict[str, Any]]) -> None:
                 print(
                     f"{e['cycle_ms']:>3}ms {e['load']:<5} poll window ({kind}, last round): "
                     f"{w['windows']} windows, {w['answered']} answered, {w['expired']} expired, "
-                    f"{w['spin_ms_per_window']} ms spun each, CPU {100 * (w['cpu_share'] or 0):.1f} %"
+                    f"{w['cpu_ms_per_window']} ms CPU each (longest {w['longest_ms']} ms), "
+                    f"CPU {100 * (w['cpu_share'] or 0):.1f} % of a core"
                 )
         for link in LINKS:
             for kind in [k for k in ("floor", "before", "controller") if k in e["stats"]]:

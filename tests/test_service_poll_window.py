@@ -258,8 +258,13 @@ def test_the_warm_up_changes_no_state_and_sends_nothing(tmp_path: Path) -> None:
         summaries = [svc.core.summary() for svc in services]
         for s in summaries:
             for link in s["links"].values():
-                link.pop("latency_us")  # wall-clock figures, not state
-        assert summaries[0] == summaries[1]
+                for wall_clock in ("latency_us", "late"):  # this machine's timing, not state
+                    link.pop(wall_clock)
+        assert summaries[0] == summaries[1], [
+            (k, summaries[0][k], summaries[1][k])
+            for k in summaries[0]
+            if summaries[0][k] != summaries[1][k]
+        ]
     finally:
         krc.close()
         for svc in services:

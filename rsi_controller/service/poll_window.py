@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import select
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -61,21 +62,23 @@ class WindowCounters:
     windows: int = 0
     answered: int = 0  # windows in which every streaming link was answered
     expired: int = 0  # windows that reached their end first (late or lost packet)
-    spin_s: float = 0.0  # CPU-busy time polling (not answering), total
-    blocked_s: float = 0.0  # time blocked in poll before a window opened (no CPU)
-    spin_max_s: float = 0.0
+    cpu_s: float = 0.0  # CPU time of the windows (warm-up and polling, not answering), total
+    blocked_s: float = 0.0  # time blocked in select before a window opened (no CPU)
+    longest_s: float = (
+        0.0  # wall time of the longest window, from its opening (answers not counted)
+    )
 
     def as_dict(self, elapsed_s: float) -> dict[str, Any]:
         return {
             "windows": self.windows,
             "answered": self.answered,
             "expired": self.expired,
-            "spin_ms_per_window": round(1e3 * self.spin_s / self.windows, 3)
+            "cpu_ms_per_window": round(1e3 * self.cpu_s / self.windows, 3)
             if self.windows
             else None,
-            "spin_ms_max": round(1e3 * self.spin_max_s, 3),
+            "longest_ms": round(1e3 * self.longest_s, 3),
             # The CPU the windows took, as a share of one core over the time measured.
-            "cpu_share": round(self.spin_s / elapsed_s, 4) if elapsed_s > 0 else None,
+            "cpu_share": round(self.cpu_s / elapsed_s, 4) if elapsed_s > 0 else None,
         }
 
 
@@ -172,25 +175,31 @@ class PollWindow:
             later = self.clock()
             c.blocked_s += later - now
             now = later
+        start, cpu_start = now, time.thread_time()
+        serving = serving_cpu = 0.0
+
+        def serve(ready: list[tuple[int, int]]) -> None:
+            nonlocal serving, serving_cpu
+            t, t_cpu = self.clock(), time.thread_time()
+            self._serve(ready, by_fd, on_krc, on_camera, waiting)
+            serving += self.clock() - t
+            serving_cpu += time.thread_time() - t_cpu
+
         if self.warm is not None:
             for n in sorted(waiting):
                 ready = poller.poll(0)
                 if ready:  # a packet came: no more warming, it is answered now
-                    self._serve(ready, by_fd, on_krc, on_camera, waiting)
+                    serve(ready)
                     break
                 self.warm(n, self.last_datagram[n])
             now = self.clock()
-        start, serving = now, 0.0
         while waiting and now < closes_at:
             ready = poller.poll(0)
             if ready:
-                t = self.clock()
-                self._serve(ready, by_fd, on_krc, on_camera, waiting)
-                serving += self.clock() - t
+                serve(ready)
             now = self.clock()
-        spun = now - start - serving
-        c.spin_s += spun
-        c.spin_max_s = max(c.spin_max_s, spun)
+        c.cpu_s += time.thread_time() - cpu_start - serving_cpu
+        c.longest_s = max(c.longest_s, now - start - serving)
         if waiting:
             c.expired += 1
         else:
