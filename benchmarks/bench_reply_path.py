@@ -1,6 +1,7 @@
 """Time of the reply path per packet, with and without compute ahead (no sockets).
 
-Run: python3 benchmarks/bench_reply_path.py [--cycles N] [--out FILE]
+Run: python3 benchmarks/bench_reply_path.py [--cycles N] [--gap-ms MS] [--spin-ms MS] [--warm-codec]
+                                            [--out FILE]
 
 Two ``ServiceCore`` of the default cell (task rest shortened to 0.5 s, so the strokes run) are fed
 the same hand-written KRC packets and tracking frames, cycle by cycle and interleaved, so both see
@@ -30,6 +31,7 @@ from machine import machine_facts
 
 from rsi_controller.config import default_cell_path, load_cell
 from rsi_controller.service.core import ServiceCore
+from rsi_controller.service.poll_window import warm_codec
 
 REPO = Path(__file__).resolve().parents[1]
 DT_MS = 12
@@ -81,6 +83,13 @@ def main(argv: list[str] | None = None) -> int:
         help="of the gap, spend the last this long polling (busy, as the service's poll window "
         "before a packet is due) instead of sleeping",
     )
+    ap.add_argument(
+        "--warm-codec",
+        action="store_true",
+        help="every other cycle, before its packets, warm each link's codec on its previous "
+        "packet (service/poll_window.py warm_codec, as the poll window does); the compute-ahead "
+        "reply path is reported apart for the warmed and the other cycles",
+    )
     args = ap.parse_args(argv)
     load_before = os.getloadavg()
     base = load_cell(default_cell_path())
@@ -94,6 +103,11 @@ def main(argv: list[str] | None = None) -> int:
         for mode in cores
     }
     reply_us: dict[str, dict[str, list[float]]] = {m: {"master": [], "slave": []} for m in cores}
+    by_warm: dict[bool, dict[str, list[float]]] = {w: {"master": [], "slave": []} for w in (0, 1)}
+    cpu_by_warm: dict[bool, dict[str, list[float]]] = {
+        w: {"master": [], "slave": []} for w in (0, 1)
+    }
+    previous: dict[str, bytes] = {}
     after_us: dict[str, list[float]] = {"master": [], "slave": []}
     differ = 0
     gc.collect()
@@ -108,6 +122,10 @@ def main(argv: list[str] | None = None) -> int:
                 pass
         t = k * DT_MS / 1000
         replies: dict[str, dict[str, bytes]] = {m: {} for m in cores}
+        warmed = args.warm_codec and k % 2 == 0 and bool(previous)
+        if warmed:
+            for name, data in previous.items():
+                warm_codec(cores["ahead"].channels[name].codec, data)
         for mode, core in cores.items():
             if k % 7 == 0:
                 core.on_camera_datagram(frame(k // 7 + 1, t), t)
@@ -115,9 +133,13 @@ def main(argv: list[str] | None = None) -> int:
                     core.after_camera()  # as the runtime, for a frame between the cycles
             for name, ipoc0 in (("master", 10_000_000), ("slave", 20_000_000)):
                 data = rob(ipoc0 + DT_MS * (k + 1), q[mode][name])
-                t0 = clock()
+                t0, c0 = clock(), time.thread_time_ns()
                 reply = core.on_krc_datagram(name, data, t)
                 reply_us[mode][name].append((clock() - t0) / 1e3)
+                if mode == "ahead":
+                    by_warm[warmed][name].append(reply_us[mode][name][-1])
+                    cpu_by_warm[warmed][name].append((time.thread_time_ns() - c0) / 1e3)
+                    previous[name] = data
                 assert reply is not None
                 replies[mode][name] = reply
                 core.on_reply_sent(name, 1e-4)
@@ -142,6 +164,15 @@ def main(argv: list[str] | None = None) -> int:
         },
         "after_reply": {name: stats(v) for name, v in after_us.items()},
         "compute_ahead": cores["ahead"].summary()["compute_ahead"],
+        "warm_codec": {
+            ("warmed" if w else "not_warmed"): {
+                name: {"wall": stats(v), "cpu": stats(cpu_by_warm[w][name])}
+                for name, v in per.items()
+            }
+            for w, per in by_warm.items()
+        }
+        if args.warm_codec
+        else None,
         "state": {mode: core.safety.state.value for mode, core in cores.items()},
     }
     for mode, per in result["reply_path"].items():
@@ -151,6 +182,12 @@ def main(argv: list[str] | None = None) -> int:
             )
     for name, s in result["after_reply"].items():
         print(f"after_reply      {name:6s}: median {s['median_us']} us, p99 {s['p99_us']} us")
+    for label, per in (result["warm_codec"] or {}).items():
+        for name, s in per.items():
+            print(
+                f"ahead, {label:10s} {name:6s}: median {s['wall']['median_us']} us "
+                f"(CPU {s['cpu']['median_us']} us), p99 {s['wall']['p99_us']} us"
+            )
     print(f"compute ahead: {result['compute_ahead']}; cycles with differing replies: {differ}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
