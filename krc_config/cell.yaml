@@ -183,6 +183,9 @@ service:
   log_level: info
   summary_period_s: 1.0
   record_max_cycles: 1000
+  # A recording's part file is closed (its footer written) after this many seconds: what a
+  # kill or power loss can lose is the open part, so at most this long plus one chunk of rows.
+  record_part_s: 30
   # Prometheus/OpenMetrics endpoint, opt-in (see deploy/grafana-dashboard.json): uncomment to
   # serve http://127.0.0.1:9464/metrics. Bind 0.0.0.0 only on a trusted cell network.
   # metrics:

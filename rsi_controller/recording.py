@@ -8,8 +8,10 @@ named file (``NAME.controller.parquet``) holds the first rows, then ``NAME.part0
 ``NAME.part002...`` the next ones, each a complete Parquet file with the same schema and header
 (a Parquet writer keeps every row group's metadata until its file closes, and the footer that
 makes a file readable is written only then: parts bound both the memory and what a kill loses).
-``recording_parts`` finds them from the first name and ``read_recording`` reads them as one. In memory the rows are one structured numpy dtype (``ROW``), which
-the writer fills and ``read_recording`` gives back. Kept apart from the writer so that the
+``recording_parts`` finds them from the first name and ``read_recording`` reads them as one; a
+part left without its footer by a kill is skipped with a ``RecordingCutShort`` warning saying
+what was lost. In memory the rows are one structured numpy dtype (``ROW``), which the writer
+fills and ``read_recording`` gives back. Kept apart from the writer so that the
 analysis and the experiments read recordings without the service's I/O shell.
 """
 
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import json
 import re
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -31,6 +34,7 @@ if TYPE_CHECKING:
 FORMAT = "rsi-controller-recording-2"
 SUFFIX = ".controller.parquet"
 METADATA_KEY = b"rsi_controller"
+PARQUET_MAGIC = b"PAR1"  # a Parquet file begins and, once its footer is written, ends with it
 LINKS = ("master", "slave")
 JOINTS = ("a1", "a2", "a3", "a4", "a5", "a6")
 
@@ -180,6 +184,31 @@ def recording_parts(path: Path | str) -> list[Path]:
     return [path] + [p for _, p in sorted(found)]
 
 
+class RecordingCutShort(UserWarning):
+    """A part of a recording could not be read (a kill leaves the open part without its footer);
+    the message names the file and what was lost, the other parts are read."""
+
+
+def cut_short(path: Path | str) -> bool:
+    """Whether ``path`` is a Parquet file begun but never closed (no footer magic at its end)."""
+    try:
+        with Path(path).open("rb") as fh:
+            head = fh.read(4)
+            size = fh.seek(0, 2)
+            if size < 8:
+                return size == 0 or PARQUET_MAGIC.startswith(head)
+            fh.seek(-4, 2)
+            return head == PARQUET_MAGIC and fh.read(4) != PARQUET_MAGIC
+    except OSError:
+        return False
+
+
+def _unreadable(path: Path, exc: BaseException) -> str:
+    if cut_short(path):
+        return "cut short: no Parquet footer, the process was killed while writing it"
+    return f"unreadable: {exc}"
+
+
 def _read_table(path: Path) -> pa.Table:
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -187,36 +216,76 @@ def _read_table(path: Path) -> pa.Table:
     try:
         return pq.read_table(path)
     except (OSError, pa.ArrowException) as exc:
-        raise ValueError(f"{path}: unreadable recording ({exc})") from None
+        raise ValueError(f"{path}: {_unreadable(path, exc)}") from None
 
 
 def read_table(path: Path | str) -> pa.Table:
     """All parts of a recording as one Arrow table, in order; ValueError for a file not one.
 
     A part file whose header carries another recording's id is not this recording's and is
-    left out; a part that cannot be read (cut short by a kill, say) is an error naming it.
+    left out. A part that cannot be read (the open part of a killed recorder has no footer) is
+    left out with a ``RecordingCutShort`` warning naming it, its size, the rows it held about
+    (by the size of the others) and where in the recording they were; the first file must be
+    readable (it holds the header the others are checked against).
     """
     import pyarrow as pa
 
     first, *rest = recording_parts(path)
-    header = read_header(first)
-    tables = [_read_table(first)]
+    try:
+        header = read_header(first)
+    except ValueError:
+        if cut_short(first):
+            size = first.stat().st_size
+            raise ValueError(
+                f"{first}: cut short before its first part was closed (no Parquet footer, "
+                f"{size} bytes; the process was killed?): no complete part, nothing to read"
+            ) from None
+        raise
+    read: list[tuple[Path, pa.Table]] = [(first, _read_table(first))]
+    lost: list[tuple[int, Path, str]] = []  # (how many parts were read before it, file, why)
     for part in rest:
-        other = read_header(part)
+        try:
+            other = read_header(part)
+        except ValueError as exc:
+            lost.append((len(read), part, _unreadable(part, exc)))
+            continue
         if other.get("recording") != header.get("recording") or "recording" not in header:
             continue
-        tables.append(_read_table(part))
+        try:
+            read.append((part, _read_table(part)))
+        except ValueError as exc:
+            lost.append((len(read), part, str(exc).removeprefix(f"{part}: ")))
+    for position, part, why in lost:
+        warnings.warn(_loss(part, why, read, position), RecordingCutShort, stacklevel=2)
     try:
-        return pa.concat_tables(tables)
+        return pa.concat_tables([table for _, table in read])
     except pa.ArrowException as exc:
         raise ValueError(f"{path}: parts of differing schema ({exc})") from None
 
 
+def _loss(part: Path, why: str, read: list[tuple[Path, pa.Table]], position: int) -> str:
+    """What a part that could not be read held: its size, about how many rows, and when."""
+    size = part.stat().st_size
+    rows = sum(table.num_rows for _, table in read)
+    on_disk = sum(path.stat().st_size for path, _ in read)
+    # A chunk of rows compresses to about the same size in whichever part it is.
+    about = f", about {round(size * rows / on_disk):,} rows by its size," if rows else ""
+    when = f"after t_s = {_t_s(read[position - 1][1], -1):.3f} s"
+    if position < len(read):
+        when += f" and before t_s = {_t_s(read[position][1], 0):.3f} s"
+    return f"{part}: {why}; its {size:,} bytes{about} recorded {when} are lost"
+
+
+def _t_s(table: pa.Table, k: int) -> float:
+    column = table.column("t_s")
+    return float(column[k % len(column)].as_py()) if len(column) else float("nan")
+
+
 def read_recording(path: Path | str) -> tuple[dict[str, Any], np.ndarray]:
     """(header, rows as ``ROW``) of a recording, every part of it in order; raises ValueError
-    for a file that is not one."""
+    for a file that is not one, warns (``RecordingCutShort``) for each part that cannot be read."""
+    table = read_table(path)  # first: its error names a first file cut short as such
     header = read_header(path)
-    table = read_table(path)
     rows = np.zeros(table.num_rows, dtype=ROW)
     try:
         for name in FIELDS:
@@ -256,7 +325,9 @@ __all__ = [
     "METADATA_KEY",
     "ROW",
     "SUFFIX",
+    "RecordingCutShort",
     "column_names",
+    "cut_short",
     "free_name",
     "part_path",
     "read_header",

@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from rsi_controller.recording import FORMAT, ROW, column_names, read_recording
+from rsi_controller.recording import (
+    FORMAT,
+    ROW,
+    RecordingCutShort,
+    column_names,
+    cut_short,
+    read_recording,
+)
 from rsi_controller.service.recorder import Recorder
 
 
@@ -102,7 +110,7 @@ def test_files_that_are_not_recordings_are_rejected(tmp_path: Path):
         read_recording(other)
 
 
-def test_a_recording_cut_short_is_a_clear_error(tmp_path: Path):
+def test_a_recording_cut_short_in_its_first_part_is_a_clear_error(tmp_path: Path):
     path = tmp_path / "cut.controller.parquet"
     rec = Recorder(path, chunk_rows=16)
     fill(rec, 40)
@@ -110,7 +118,7 @@ def test_a_recording_cut_short_is_a_clear_error(tmp_path: Path):
     data = path.read_bytes()
     cut = tmp_path / "cut2.controller.parquet"
     cut.write_bytes(data[: len(data) // 2])  # a killed process leaves no footer
-    with pytest.raises(ValueError, match="not a recording"):
+    with pytest.raises(ValueError, match="cut short before its first part was closed"):
         read_recording(cut)
 
 
@@ -187,28 +195,71 @@ def test_a_file_bearing_a_part_name_but_not_of_this_recording_is_left_out(tmp_pa
     assert list(read_recording(path)[1]["ipoc"]) == list(range(1000, 1010)) * 2
 
 
-def test_a_killed_recording_keeps_its_closed_parts_readable(tmp_path: Path):
+def test_a_killed_recording_is_read_up_to_its_torn_part_which_is_named(tmp_path: Path):
     path = tmp_path / "kill.controller.parquet"
     rec = Recorder(path, chunk_rows=10, pool=6, part_row_groups=2)
-    fill(rec, 45)  # 4 full chunks written: two parts closed; the open one holds nothing yet
+    fill(rec, 50)  # 5 chunks: parts of 20, 20 and 10 rows
     rec.close()
     # As if killed while writing part 2: that file has no footer.
     cut = rec.parts[-1]
-    cut.write_bytes(cut.read_bytes()[:20])
-    for part in rec.parts[:-1]:
-        assert pq.ParquetFile(part).metadata.num_rows == 20
-    with pytest.raises(ValueError, match="part002"):
-        read_recording(path)
+    cut.write_bytes(cut.read_bytes()[:-200])
+    with pytest.warns(RecordingCutShort, match=r"part002.*cut short: no Parquet footer") as caught:
+        _, rows = read_recording(path)
+    assert list(rows["ipoc"]) == list(range(1000, 1040))
+    message = str(caught[0].message)
+    assert f"its {cut.stat().st_size:,} bytes" in message
+    assert "after t_s = 0.468 s are lost" in message  # the last row read: 39 x 12 ms
 
 
-def test_the_report_reads_every_part_of_a_recording(tmp_path: Path):
-    from rsi_controller.analysis.report import report_one
+def test_an_unreadable_part_inside_a_recording_loses_only_its_own_rows(tmp_path: Path):
+    path = tmp_path / "hole.controller.parquet"
+    rec = Recorder(path, chunk_rows=10, pool=8, part_row_groups=1)
+    fill(rec, 40)
+    rec.close()
+    rec.parts[1].write_bytes(rec.parts[1].read_bytes()[:100])
+    with pytest.warns(RecordingCutShort, match="part001") as caught:
+        _, rows = read_recording(path)
+    assert list(rows["ipoc"]) == [*range(1000, 1010), *range(1020, 1040)]
+    assert "after t_s = 0.108 s and before t_s = 0.240 s" in str(caught[0].message)
+
+
+def test_a_part_is_closed_after_part_s_even_when_no_more_rows_come(tmp_path: Path):
+    path = tmp_path / "idle.controller.parquet"
+    rec = Recorder(path, chunk_rows=10, pool=4, part_s=0.2)
+    try:
+        fill(rec, 10)  # one chunk, then nothing: a service waiting for its KRCs
+        for _ in range(200):  # the writer thread closes it on its own
+            if not cut_short(path) and path.stat().st_size > 0:
+                break
+            time.sleep(0.05)
+        # Readable while the recorder is still open: a kill now would lose nothing written.
+        assert pq.ParquetFile(path).metadata.num_rows == 10
+        assert read_recording(path)[1].size == 10
+        fill(rec, 10)  # the next chunk opens the next part
+    finally:
+        rec.close()
+    assert [p.name for p in rec.parts] == [path.name, "idle.part001.controller.parquet"]
+    assert read_recording(path)[1].size == 20
+
+
+def test_part_s_must_be_positive(tmp_path: Path):
+    with pytest.raises(ValueError, match="part_s"):
+        Recorder(tmp_path / "x.controller.parquet", part_s=0.0)
+
+
+def test_the_report_reads_every_part_of_a_recording_and_names_a_torn_one(tmp_path: Path):
+    from rsi_controller.cli import main
 
     path = tmp_path / "parts.controller.parquet"
     rec = Recorder(path, chunk_rows=10, pool=8, meta={"run": "parts"}, part_row_groups=2)
-    fill(rec, 70)
+    fill(rec, 80)
     rec.close()
     assert len(rec.parts) == 4
-    (tmp_path / "report").mkdir()
-    out = report_one(path, tmp_path / "report")
-    assert out["rows"] == 70 and out["run"] == "parts"
+    torn = rec.parts[-1]
+    torn.write_bytes(torn.read_bytes()[:-100])  # killed while writing the last part
+    out = tmp_path / "report"
+    assert main(["report", str(path), "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())["recordings"][0]
+    assert report["rows"] == 60 and report["run"] == "parts"
+    assert len(report["lost"]) == 1 and torn.name in report["lost"][0]
+    assert f"note: lost part: {torn}" in (out / "report.txt").read_text()

@@ -10,6 +10,7 @@ there is, and the figure says so. Joints are the measured (AIPos) and the comman
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,7 @@ from rsi_controller.analysis.metrics import (
 from rsi_controller.config import CellConfig
 from rsi_controller.errors import RsiControllerError
 from rsi_controller.protocol.rsi import LATE_FRACTION
-from rsi_controller.recording import LINKS, SUFFIX, read_recording
+from rsi_controller.recording import LINKS, SUFFIX, RecordingCutShort, read_recording
 
 FloatArray = NDArray[np.float64]
 
@@ -96,7 +97,27 @@ def report_one(
     out_dir: Path,
     cell: CellConfig | None = None,
 ) -> dict[str, Any]:
-    """Figures and statistics of one recording into ``out_dir`` (files prefixed by its name)."""
+    """Figures and statistics of one recording into ``out_dir`` (files prefixed by its name).
+
+    A part of it that could not be read (a killed recorder's last) is left out: what was lost
+    is under ``lost`` and the first of the notes."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = _report_one(recording, out_dir, cell)
+    lost: list[str] = []
+    for w in caught:
+        if issubclass(w.category, RecordingCutShort):
+            if str(w.message) not in lost:  # each reader of the recording warns
+                lost.append(str(w.message))
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    if lost:
+        out["lost"] = lost
+        out["notes"][:0] = [f"lost part: {m}" for m in lost]
+    return out
+
+
+def _report_one(recording: Path, out_dir: Path, cell: CellConfig | None) -> dict[str, Any]:
     try:
         header, rows = read_recording(recording)
     except ValueError as exc:

@@ -218,6 +218,9 @@ class ServiceConfig:
     record_max_cycles: int  # ring bound in memory before a flush to the file
     realtime: RealtimeConfig
     metrics: MetricsConfig | None = None
+    record_part_s: float = (
+        30.0  # a recording's part is closed after this long (service/recorder.py)
+    )
 
 
 @dataclass(frozen=True)

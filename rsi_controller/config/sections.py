@@ -451,6 +451,7 @@ def _service(top: _Section, base: Path) -> ServiceConfig:
         if record
         else None,
         record_max_cycles=sec.get("record_max_cycles", _int(10, 10_000_000), 1000),
+        record_part_s=sec.get("record_part_s", _float(0.1, 86400), 30.0),
         realtime=realtime,
         metrics=metrics,
     )

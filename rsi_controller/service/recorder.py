@@ -7,12 +7,23 @@ row group: one vectorised Arrow call per column, then zstd and the write in Arro
 the GIL released (``benchmarks/bench_recorder.py`` measures what it costs a thread beside it).
 The file format and its reader are ``rsi_controller.recording``.
 
-After ``part_row_groups`` row groups the writer thread closes the file (its footer written, the
-part readable on its own) and the next chunk opens the next part. A Parquet writer keeps the
-metadata of every row group it wrote until it closes (~44 kB per 1000-row group here), so a
-single file grew the service by ~26 MB an hour; parts bound that to one part's worth, and a
-kill loses at most the open part instead of the whole recording. The default, 50 groups, is
-~5 minutes at 1000-row groups with both links on a 12 ms cycle.
+The writer thread closes the file (its footer written, the file flushed to the disk with fsync,
+the part readable on its own) after ``part_row_groups`` row groups or ``part_s`` seconds since
+the part's first row group, whichever comes first, also while no chunk comes; the next chunk
+opens the next part. Two reasons:
+
+* memory: a Parquet writer keeps the metadata of every row group it wrote until it closes
+  (~44 kB per 1000-row group here) and needs about as much again to write the footer, so a
+  single file grew the service by ~26 MB an hour; a part's worth is the most it holds;
+* a kill (SIGKILL, the watchdog, power loss) loses the open part, whose footer is never written,
+  and the rows not yet handed to the writer: the rows of at most ``part_s`` plus the time one
+  chunk takes to fill (more only if the disk had fallen behind by whole chunks, up to the pool).
+
+The defaults, 30 s and 50 groups: 5 or 6 row groups per part with both links on a 12 ms cycle
+(6 s per 1000-row chunk), 15 on 4 ms; the group bound is for chunks so small that time alone
+would let a part hold many. 30 s so that the first part, and with it the most the writer holds,
+is closed within the service's first minute of streaming (``benchmarks/soak.py`` counts growth
+from then on, ``benchmarks/bench_service_memory.py`` measures it).
 
 A recording never replaces an earlier one: every part is created exclusively, and a name whose
 first file or any part file exists is refused (FileExistsError; ``runtime.open_recording`` then
@@ -21,8 +32,10 @@ picks a free name beside it).
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
+import time
 import uuid
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -42,8 +55,10 @@ from rsi_controller.recording import (
     to_table,
 )
 
-#: Row groups per part file (see the module's docstring).
+#: Row groups per part file, at most (see the module's docstring).
 PART_ROW_GROUPS = 50
+#: Seconds from a part's first row group to its close, at most (see the module's docstring).
+PART_S = 30.0
 
 
 class Recorder:
@@ -54,11 +69,14 @@ class Recorder:
         pool: int = 4,
         meta: dict[str, Any] | None = None,
         part_row_groups: int = PART_ROW_GROUPS,
+        part_s: float = PART_S,
     ) -> None:
         import pyarrow as pa
 
         if part_row_groups < 1:
             raise ValueError(f"part_row_groups must be at least 1, not {part_row_groups}")
+        if not part_s > 0:
+            raise ValueError(f"part_s must be above 0, not {part_s}")
         self._arrow_error = pa.ArrowException
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -68,11 +86,13 @@ class Recorder:
         # The id tells this recording's parts from any other file that happens to bear a part name.
         self.schema = schema({**(meta or {}), "recording": uuid.uuid4().hex})
         self.part_row_groups = part_row_groups
+        self.part_s = part_s
         #: Every file of this recording so far, in order (``path`` first).
         self.parts: list[Path] = []
         self._file: BinaryIO | None = None
         self._writer: Any = None
         self._groups_open = 0
+        self._part_due = float("inf")  # monotonic time at which the open part is closed
         #: The most row groups one open writer held (what it keeps in memory is proportional).
         self.most_row_groups_open = 0
         # "x": an earlier recording is never overwritten (FileExistsError; see open_recording).
@@ -132,10 +152,18 @@ class Recorder:
     def _close_part(self) -> None:
         writer, fh = self._writer, self._file
         self._writer = self._file = None
+        self._part_due = float("inf")
         if writer is None or fh is None:
             return
         try:
             writer.close()  # the footer: from here the part is readable on its own
+            fh.flush()
+            os.fsync(fh.fileno())  # and it stays so after a power loss, with its name:
+            directory = os.open(self.path.parent, os.O_RDONLY)
+            try:
+                os.fsync(directory)
+            finally:
+                os.close(directory)
         finally:
             fh.close()
 
@@ -143,14 +171,30 @@ class Recorder:
         if self._writer is None:
             self._open_part()
         self._writer.write_table(to_table(rows, self.schema))
+        if self._groups_open == 0:
+            self._part_due = time.monotonic() + self.part_s
         self._groups_open += 1
         self.most_row_groups_open = max(self.most_row_groups_open, self._groups_open)
-        if self._groups_open >= self.part_row_groups:
+        if self._groups_open >= self.part_row_groups or time.monotonic() >= self._part_due:
             self._close_part()  # the next part opens with the next chunk, not empty at close
+
+    def _next_chunk(self) -> tuple[np.ndarray, int] | None:
+        """The next full chunk (None: closing); an open part that falls due meanwhile is closed."""
+        while True:
+            wait = self._part_due - time.monotonic()
+            if wait == float("inf"):
+                return self._full.get()
+            try:
+                return self._full.get(timeout=max(wait, 0.0))
+            except queue.Empty:
+                try:
+                    self._close_part()
+                except (OSError, self._arrow_error):
+                    self.write_errors += 1
 
     def _run(self) -> None:
         while True:
-            item = self._full.get()
+            item = self._next_chunk()
             if item is None:
                 break
             chunk, n = item

@@ -502,6 +502,7 @@ def open_recording(path: Path, cell: CellConfig) -> Recorder:
                 candidate,
                 chunk_rows=cell.service.record_max_cycles,
                 meta={"cell": str(cell.source)},
+                part_s=cell.service.record_part_s,
             )
         except FileExistsError:
             candidate = free_name(path, n)

@@ -93,6 +93,7 @@ async def _run(spec: RunSpec, progress: Callable[[str], None] | None) -> RunResu
         rec_path,
         chunk_rows=spec.cell.service.record_max_cycles,
         meta={"run": spec.name, "cell": str(spec.cell.source), "mode": spec.cell.controller.mode},
+        part_s=spec.cell.service.record_part_s,
     )
     core = spec.core_factory(spec.cell, recorder) if spec.core_factory is not None else None
     service = Service(spec.cell, core=core, recorder=recorder)
