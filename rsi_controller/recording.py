@@ -25,6 +25,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rsi_controller.errors import RsiControllerError
+
 if TYPE_CHECKING:
     import pyarrow as pa
 
@@ -184,7 +186,7 @@ def recording_parts(path: Path | str) -> list[Path]:
     return [path] + [p for _, p in sorted(found)]
 
 
-class RecordingCutShort(UserWarning):
+class RecordingCutShort(RsiControllerError, UserWarning):
     """A part of a recording could not be read (a kill leaves the open part without its footer);
     the message names the file and what was lost, the other parts are read."""
 

@@ -185,6 +185,9 @@ service:
   log_level: info
   summary_period_s: 1.0
   record_max_cycles: 1000
+  # A recording's part file is closed (its footer written) after this many seconds: what a
+  # kill or power loss can lose is the open part, so at most this long plus one chunk of rows.
+  record_part_s: 30
   realtime:
     gc_freeze: true
     sched_fifo_priority: 0      # e.g. 80 on the sensor PC (needs CAP_SYS_NICE)

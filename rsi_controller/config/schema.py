@@ -218,9 +218,8 @@ class ServiceConfig:
     record_max_cycles: int  # ring bound in memory before a flush to the file
     realtime: RealtimeConfig
     metrics: MetricsConfig | None = None
-    record_part_s: float = (
-        30.0  # a recording's part is closed after this long (service/recorder.py)
-    )
+    # A recording's part is closed this long after its first row group (service/recorder.py).
+    record_part_s: float = 30.0
 
 
 @dataclass(frozen=True)
