@@ -270,11 +270,24 @@ class Compensator:
         ident = self.identifier
         if ident is None:
             return self._step(inputs, dt)
-        if ident.observe(inputs.platform):
-            self._sync_model()  # rate-limited: the next blocks move by a small step
+        # The previous cycle's frame, unless the service took it after that cycle's reply.
+        ident.take_deferred()
+        self._sync_model()  # rate-limited: the next blocks move by a small step
         command = self._step(inputs, dt)
+        ident.defer(inputs.platform)
         ident.record(dt, inputs.q_master, inputs.qd_master, inputs.q_slave, command.qd)
         return command
+
+    def identify_deferred(self) -> bool:
+        """The identifier's update for the frame the last step deferred (control/identify.py),
+        for the service to run once the reply is out; True when there was one."""
+        ident = self.identifier
+        if ident is None or not ident.deferred:
+            return False
+        self._changed()
+        ident.take_deferred()
+        self._sync_model()
+        return True
 
     def identification_summary(self) -> dict[str, object] | None:
         return self.identifier.summary() if self.identifier is not None else None

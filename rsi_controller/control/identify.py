@@ -48,6 +48,14 @@ command never jumps; the compensator writes it into
 its model's inertias (``MomentumRegressor.apply``: a dozen small assignments, read by the next
 mass matrix). Which combinations the data determined: ``seen_directions``.
 
+Off the reply path: a frame's update (one regressor evaluation, one filter step: several
+hundred microseconds) changes nothing of the command of the cycle that brought the frame, only
+the ``applied`` estimate the following cycles use, which moves by a rate-limited step anyway.
+So the compensator hands the cycle's view of the camera over with ``defer`` and the update runs
+in ``take_deferred``: right after the reply is sent (``service/ahead.py``), or at the start of the
+next step if nothing took it before. Either way the result is the same; the feedforward uses a
+frame's estimate one cycle later than it could.
+
 Pure: time is the sum of the ``dt`` the caller passes; the caller passes the frames.
 """
 
@@ -98,7 +106,8 @@ class IdentifierState:
 
 class ModelIdentifier:
     """The estimator of the module docstring. Per cycle: ``observe`` (the camera, before the
-    command) then ``record`` (the command); ``applied`` is what the feedforward should use."""
+    command) or ``defer`` (the camera, for ``take_deferred`` after the reply), then ``record``
+    (the command); ``applied`` is what the feedforward should use."""
 
     # What a step carries to the next (control/carry.py).
     STEP_STATE = (
@@ -122,6 +131,7 @@ class ModelIdentifier:
         "_last_capture",
         "_settle_until",
         "_last_inputs",
+        "_deferred",
     )
     # Settings and matrices fixed at construction; the regressor's Pinocchio data is scratch
     # (written by every evaluation before it is read).
@@ -222,6 +232,7 @@ class ModelIdentifier:
         self.version += 1
         self._target: FloatArray | None = None
         self._target_at = 0
+        self._deferred: tuple[PlatformEstimate | None, float] | None = None
         self._restart()
 
     def _restart(self) -> None:
@@ -287,8 +298,29 @@ class ModelIdentifier:
         w = (t - a[0]) / max(b[0] - a[0], 1e-12)
         return np.asarray(a + w * (b - a))
 
-    def observe(self, est: PlatformEstimate | None) -> bool:
-        """Use the camera's newest frame if it is new; True when ``applied`` changed."""
+    def defer(self, est: PlatformEstimate | None) -> None:
+        """Keep this cycle's view of the camera for :meth:`take_deferred` (before ``record``:
+        the frame's capture time is reckoned from now)."""
+        if self._deferred is not None:
+            self.take_deferred()  # never dropped: the frames are used in order
+        self._deferred = (est, self.t)
+
+    @property
+    def deferred(self) -> bool:
+        return self._deferred is not None
+
+    def take_deferred(self) -> bool:
+        """Run :meth:`observe` on the deferred view as of the cycle it came with; True when
+        ``applied`` changed."""
+        if self._deferred is None:
+            return False
+        est, at = self._deferred
+        self._deferred = None
+        return self.observe(est, at)
+
+    def observe(self, est: PlatformEstimate | None, at: float | None = None) -> bool:
+        """Use the camera's newest frame if it is new, seen at time ``at`` (default: now);
+        True when ``applied`` changed."""
         if est is None or not est.valid:
             if self._sway_started:
                 self.restarts += 1
@@ -296,7 +328,7 @@ class ModelIdentifier:
             return False
         if est.frame_count == self._last_frame:
             return False
-        capture = self.t - est.age_s - self._latency
+        capture = (self.t if at is None else at) - est.age_s - self._latency
         arms = self._arms_at(capture - self._servo_delay)
         # The tracker's own clock spans the frame interval without the arrival jitter; when a
         # frame was skipped here, only the arrival times span the interval.
@@ -474,6 +506,7 @@ class ModelIdentifier:
         self.applied = state.applied.copy()
         self.used, self.rejected, self.low_excitation, self.version = state.counters
         self._target = None
+        self._deferred = None
         self._restart()
 
 

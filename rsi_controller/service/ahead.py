@@ -237,17 +237,36 @@ def use_ahead(
 
 def after_reply(core: ServiceCore, name: str, latency_s: float) -> None:
     """Compute the link's next command ahead, unless the service is behind; the servo
-    model's next prediction in any case (it is exact: see ``ServoTracker.prepare``)."""
+    model's next prediction and the slave's identification update in any case (the next step
+    would do them first: see ``ServoTracker.prepare``, ``Compensator.identify_deferred``)."""
     ch = core.channels[name]
     if ch.sync is not None and ch.sync.tracker is not None:
         # The servo model's prediction for the next packet's following check, known now.
         ch.sync.tracker.prepare()
+    if ch.link.role == "slave":
+        _identify(core)
     if latency_s > LATE_FRACTION * ch.link.cycle_s:
         # Behind (a stall, a starved CPU): the next packet will likely not be the one
         # expected, and a command computed ahead would be work thrown away.
         ch.ahead = None
         return
     replan(core, name)
+
+
+def _identify(core: ServiceCore) -> None:
+    """The identifier's update for the frame the slave's last step deferred: committed state,
+    not a guess (the next step would run it first), so a failure is the compensator's."""
+    if core._compensator_failed:
+        return
+    try:
+        core.compensator.identify_deferred()
+    except Exception as exc:
+        core._compensator_failed = True  # a stop then ramps the slave without it
+        core._fault(
+            "internal_error",
+            f"identification: {type(exc).__name__}: {exc}",
+            traceback=traceback.format_exc(limit=5),
+        )
 
 
 def replan_slave(core: ServiceCore) -> None:
