@@ -2,6 +2,8 @@
 
 Run: python3 benchmarks/bench_reply_path.py [--cycles N] [--gap-ms MS] [--spin-ms MS] [--warm-codec]
                                             [--out FILE]
+     python3 benchmarks/bench_reply_path.py --identification --cycles 1500 \
+         --out benchmarks/results/reply_path_identification.json
 
 Two ``ServiceCore`` of the default cell (task rest shortened to 0.5 s, so the strokes run) are fed
 the same hand-written KRC packets and tracking frames, cycle by cycle and interleaved, so both see
@@ -12,6 +14,14 @@ command, the reply), what stands between a packet's arrival and its reply, and s
 ``after_reply`` (the work moved off the reply path). Reported per link and mode (us): median,
 p90, p99, max, and how many packets were answered from a command computed ahead. The replies
 of both cores are compared byte for byte. Results go to benchmarks/results/reply_path.json.
+
+``--identification``: two more cores, the same two modes with online identification on
+("ahead+id", "full+id"; "ahead" and "full" then have it off), interleaved in the same loop, the
+replies compared within each setting; every second frame comes with the packets (the runtime
+takes it first and the slave's packet takes the full path), the others between the cycles.
+Reported besides: each packet's CPU time (the thread's clock, less disturbed by other work on a
+shared machine), the slave's on the cycles that bring a frame and the cycle after (where the
+identifier's per-frame update falls), and ``after_reply``'s.
 """
 
 from __future__ import annotations
@@ -29,12 +39,13 @@ from pathlib import Path
 import numpy as np
 from machine import machine_facts
 
-from rsi_controller.config import default_cell_path, load_cell
+from rsi_controller.config import CellConfig, default_cell_path, load_cell
 from rsi_controller.service.core import ServiceCore
 from rsi_controller.service.poll_window import warm_codec
 
 REPO = Path(__file__).resolve().parents[1]
 DT_MS = 12
+MODES = ("ahead", "full")
 
 
 def rob(ipoc: int, axes_deg: np.ndarray) -> bytes:
@@ -57,6 +68,7 @@ def frame(n: int, t: float) -> bytes:
 def stats(us: list[float]) -> dict[str, float]:
     a = np.asarray(us)
     return {
+        "mean_us": round(float(a.mean()), 1),
         "median_us": round(float(np.median(a)), 1),
         "p90_us": round(float(np.percentile(a, 90)), 1),
         "p99_us": round(float(np.percentile(a, 99)), 1),
@@ -90,11 +102,20 @@ def main(argv: list[str] | None = None) -> int:
         "packet (service/poll_window.py warm_codec, as the poll window does); the compute-ahead "
         "reply path is reported apart for the warmed and the other cycles",
     )
+    ap.add_argument(
+        "--identification",
+        action="store_true",
+        help="two more cores, the same two modes with online identification on ('ahead' and "
+        "'full' then have it off); CPU time per packet; every second frame with the packets",
+    )
     args = ap.parse_args(argv)
     load_before = os.getloadavg()
     base = load_cell(default_cell_path())
     cell = dataclasses.replace(base, task=dataclasses.replace(base.task, rest_s=0.5))
-    cores = {"ahead": ServiceCore(cell), "full": ServiceCore(cell)}
+    settings = {"": cell}
+    if args.identification:
+        settings = {"": identification(cell, False), "+id": identification(cell, True)}
+    cores = {f"{mode}{suffix}": ServiceCore(c) for suffix, c in settings.items() for mode in MODES}
     q = {
         mode: {
             "master": np.degrees(cell.master.start_pose),
@@ -109,6 +130,13 @@ def main(argv: list[str] | None = None) -> int:
     }
     previous: dict[str, bytes] = {}
     after_us: dict[str, list[float]] = {"master": [], "slave": []}
+    # --identification: CPU time per packet, the slave's on the cycles that bring a frame and
+    # the cycle after (where the identifier's per-frame update falls), after_reply's.
+    cpu_us: dict[str, dict[str, list[float]]] = {m: {"master": [], "slave": []} for m in cores}
+    frame_cpu_us: dict[str, list[float]] = {m: [] for m in cores}
+    after_cpu_us: dict[str, dict[str, list[float]]] = {
+        m: {"master": [], "slave": []} for m in cores if m.startswith("ahead")
+    }
     differ = 0
     gc.collect()
     gc.freeze()
@@ -127,15 +155,23 @@ def main(argv: list[str] | None = None) -> int:
             for name, data in previous.items():
                 warm_codec(cores["ahead"].channels[name].codec, data)
         for mode, core in cores.items():
+            ahead = mode.startswith("ahead")
             if k % 7 == 0:
                 core.on_camera_datagram(frame(k // 7 + 1, t), t)
-                if mode == "ahead":
-                    core.after_camera()  # as the runtime, for a frame between the cycles
+                # As the runtime: a frame between the cycles has the slave's next command
+                # computed again; one that came with the packet is taken first, and the packet
+                # then takes the full path (with --identification, every second frame).
+                with_packet = args.identification and k % 14 == 7
+                if ahead and not with_packet:
+                    core.after_camera()
             for name, ipoc0 in (("master", 10_000_000), ("slave", 20_000_000)):
                 data = rob(ipoc0 + DT_MS * (k + 1), q[mode][name])
                 t0, c0 = clock(), time.thread_time_ns()
                 reply = core.on_krc_datagram(name, data, t)
                 reply_us[mode][name].append((clock() - t0) / 1e3)
+                cpu_us[mode][name].append((time.thread_time_ns() - c0) / 1e3)
+                if name == "slave" and k % 7 in (0, 1):
+                    frame_cpu_us[mode].append(cpu_us[mode][name][-1])
                 if mode == "ahead":
                     by_warm[warmed][name].append(reply_us[mode][name][-1])
                     cpu_by_warm[warmed][name].append((time.thread_time_ns() - c0) / 1e3)
@@ -146,12 +182,15 @@ def main(argv: list[str] | None = None) -> int:
                 ak = reply.split(b"<AK ", 1)[1].split(b"/>", 1)[0].decode()
                 inc = [float(v.split('"')[1]) for v in ak.split()]
                 q[mode][name] = q[mode][name] + np.asarray(inc)
-            if mode == "ahead":
+            if ahead:
                 for name in ("master", "slave"):
-                    t0 = clock()
+                    t0, c0 = clock(), time.thread_time_ns()
                     core.after_reply(name)
-                    after_us[name].append((clock() - t0) / 1e3)
-        differ += int(replies["ahead"] != replies["full"])
+                    after_cpu_us[mode][name].append((time.thread_time_ns() - c0) / 1e3)
+                    if mode == "ahead":
+                        after_us[name].append((clock() - t0) / 1e3)
+        for suffix in settings:
+            differ += int(replies[f"ahead{suffix}"] != replies[f"full{suffix}"])
     result = {
         "command": " ".join([Path(sys.argv[0]).name, *(argv or sys.argv[1:])]),
         "machine": machine_facts(load_before),
@@ -175,6 +214,21 @@ def main(argv: list[str] | None = None) -> int:
         else None,
         "state": {mode: core.safety.state.value for mode, core in cores.items()},
     }
+    if args.identification:
+        result["identification"] = {
+            "reply_path_cpu": {
+                mode: {name: stats(v) for name, v in per.items()} for mode, per in cpu_us.items()
+            },
+            "slave_frame_cycles_cpu": {mode: stats(v) for mode, v in frame_cpu_us.items()},
+            "after_reply_cpu": {
+                mode: {name: stats(v) for name, v in per.items()}
+                for mode, per in after_cpu_us.items()
+            },
+            "compute_ahead": cores["ahead+id"].summary()["compute_ahead"],
+            "summary": {
+                mode: core.compensator.identification_summary() for mode, core in cores.items()
+            },
+        }
     for mode, per in result["reply_path"].items():
         for name, s in per.items():
             print(
@@ -188,10 +242,25 @@ def main(argv: list[str] | None = None) -> int:
                 f"ahead, {label:10s} {name:6s}: median {s['wall']['median_us']} us "
                 f"(CPU {s['cpu']['median_us']} us), p99 {s['wall']['p99_us']} us"
             )
+    for mode, s in (result.get("identification") or {}).get("slave_frame_cycles_cpu", {}).items():
+        c = result["identification"]["reply_path_cpu"][mode]["slave"]
+        print(
+            f"slave CPU {mode:8s}: frame cycle and the next mean {s['mean_us']} us, p90"
+            f" {s['p90_us']} us; all cycles mean {c['mean_us']} us, p99 {c['p99_us']} us"
+        )
+    for mode, per in (result.get("identification") or {}).get("after_reply_cpu", {}).items():
+        print(f"after_reply CPU {mode:8s} slave: mean {per['slave']['mean_us']} us")
     print(f"compute ahead: {result['compute_ahead']}; cycles with differing replies: {differ}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     return 0 if differ == 0 else 1
+
+
+def identification(cell: CellConfig, enabled: bool) -> CellConfig:
+    ident = dataclasses.replace(cell.controller.identification, enabled=enabled)
+    return dataclasses.replace(
+        cell, controller=dataclasses.replace(cell.controller, identification=ident)
+    )
 
 
 if __name__ == "__main__":
