@@ -47,9 +47,11 @@ LINK_SILENT_CYCLES = 500
 SUMMARY_PERIOD_S = 0.25
 
 
-def with_identification(cell: CellConfig) -> CellConfig:
+def with_identification(cell: CellConfig, enabled: bool = True) -> CellConfig:
+    """The cell with online identification on (or off: today's controller, whatever the
+    cell's default), its summaries frequent enough to trace the estimate."""
     ctl = cell.controller
-    ident = dataclasses.replace(ctl.identification, enabled=True)
+    ident = dataclasses.replace(ctl.identification, enabled=enabled)
     service = dataclasses.replace(cell.service, summary_period_s=SUMMARY_PERIOD_S)
     return dataclasses.replace(
         cell, controller=dataclasses.replace(ctl, identification=ident), service=service
@@ -92,7 +94,7 @@ def run_identify(lab: Lab, exp_dir: Path) -> dict[str, Any]:
     # These runs measure residuals, not link supervision: a stall of the shared host longer
     # than the cell's 300 ms must not end them (see LINK_SILENT_CYCLES).
     safety = dataclasses.replace(cell.safety, link_silent_cycles=LINK_SILENT_CYCLES)
-    cell = dataclasses.replace(cell, safety=safety)
+    cell = with_identification(dataclasses.replace(cell, safety=safety), enabled=False)
     if short:
         duration = plan.robust_duration_s
     bundled = yaml.safe_load(DUST_SCENARIO.read_text())

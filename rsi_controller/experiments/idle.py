@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from rsi_controller.analysis import plots
 from rsi_controller.config import CellConfig
+from rsi_controller.experiments.identify import with_identification
 from rsi_controller.experiments.lab import (
     SHORT,
     Case,
@@ -66,9 +67,10 @@ IDLE_CLAIM = (
 
 
 def today(cell: CellConfig) -> CellConfig:
-    """The controller as it was before homing, per-frame integration and the rest gain."""
+    """The controller as it was before homing, per-frame integration, the rest gain and the
+    online identification."""
     return with_controller(
-        cell,
+        with_identification(cell, enabled=False),
         homing_time_constant_s=0.0,
         feedback_frame_integration=False,
         feedback_rest_gain=1.0,
@@ -93,6 +95,7 @@ IDLE_SETTINGS: dict[str, Any] = {
 
 
 IDLE_LABEL = "idle settings (homing, per-frame integration, rest gain)"
+CARS_IDENTIFY_LABEL = "idle settings + online identification"
 
 
 def for_idling(cell: CellConfig) -> CellConfig:
@@ -214,7 +217,22 @@ def _repeated(lab: Lab, exp_dir: Path, short: bool) -> tuple[dict[str, Any], lis
     plant.pop("duration_s", None)
     cases = {
         "today": Case("cars_today", "today", today(cell), duration, plant),
-        "homing": Case("cars_homing", IDLE_LABEL, for_idling(cell), duration, plant),
+        "homing": Case(
+            "cars_homing",
+            IDLE_LABEL,
+            for_idling(with_identification(cell, enabled=False)),
+            duration,
+            plant,
+        ),
+        # The walk happens while the master moves, from the momentum the feedback carries for
+        # the model error: identified, the feedback has less of it to carry.
+        "identify": Case(
+            "cars_identify",
+            CARS_IDENTIFY_LABEL,
+            with_identification(for_idling(cell)),
+            duration,
+            plant,
+        ),
     }
     runs: dict[str, CaseRun] = {k: lab.run(c, exp_dir) for k, c in cases.items()}
     period = (task.duration_s - rest - (repeats - 1) * PAUSE_S) / repeats
