@@ -143,8 +143,10 @@ controller:
   observer: false               # sway observer (control/observer.py); needs camera.latency_ms right
   # Online identification of the payloads and the arms' link masses from the platform's
   # measured motion, fed into the feedforward (control/identify.py, docs/design.md section 8).
+  # On: the car-dusting demo's sway 0.13 -> 0.09 mm RMS, yaw 0.07 -> 0.03 mrad (docs/experiments.md,
+  # "identify"); bounded, rate-limited, frozen when the camera disagrees; ignored without ff.
   identification:
-    enabled: false
+    enabled: true
     payload_mass_range: 0.5       # each payload's mass (and inertia) within +-50 % of the cell's
     payload_com_range_m: 0.05     # each payload's centre of mass within 50 mm of the cell's
     link_mass_range: 0.1          # each arm link within +-10 % of the arm data

@@ -302,18 +302,31 @@ def test_a_shared_model_is_not_rewritten() -> None:
     assert comp.identifier is not None and comp.identifier.regressor.model is shared.model
 
 
-def test_cell_section_defaults_off_and_is_checked() -> None:
+def test_cell_section_defaults_on_and_is_checked() -> None:
     from rsi_controller.config import ConfigError, parse_cell
 
-    text = default_cell_path().read_text(encoding="utf-8")
-    assert not CELL.controller.identification.enabled
-    on = text.replace(
-        "  identification:\n    enabled: false", "  identification:\n    enabled: true"
+    on = default_cell_path().read_text(encoding="utf-8")
+    assert CELL.controller.identification.enabled
+    assert Compensator(CELL).identifier is not None
+    off = on.replace(
+        "  identification:\n    enabled: true", "  identification:\n    enabled: false"
     )
-    assert on != text
-    cell = parse_cell(on, source="on.yaml", base=default_cell_path().parent)
-    assert cell.controller.identification.enabled
-    assert Compensator(cell).identifier is not None
+    assert off != on
+    cell = parse_cell(off, source="off.yaml", base=default_cell_path().parent)
+    assert not cell.controller.identification.enabled
+    assert Compensator(cell).identifier is None
+    # Without the key the schema's default holds: on, where there is a feedforward to correct.
+    unset = on.replace("  identification:\n    enabled: true\n", "  identification:\n")
+    assert unset != on
+    assert parse_cell(
+        unset, source="unset.yaml", base=default_cell_path().parent
+    ).controller.identification.enabled
+    fb_unset = parse_cell(
+        unset.replace("  mode: ff+fb", "  mode: fb", 1),
+        source="fb.yaml",
+        base=default_cell_path().parent,
+    )
+    assert fb_unset.controller.mode == "fb" and not fb_unset.controller.identification.enabled
     bad = on.replace("    gate: 16.3", "    gate: -3").replace(
         "    enabled: true", "    enabled: true\n    bogus: 1"
     )

@@ -43,7 +43,8 @@ def test_beyond_experiments_are_registered_and_today_turns_the_additions_off() -
     ctl = today(CELL).controller
     assert ctl.homing_time_constant_s == 0.0 and not ctl.feedback_frame_integration
     assert ctl.feedback_rest_gain == 1.0 and not ctl.homing_while_moving
-    assert not ctl.observer
+    assert not ctl.observer and not ctl.identification.enabled  # on in the cell, off in today
+    assert CELL.controller.identification.enabled
     # The cell's defaults are today's controller: the additions are opt-in.
     assert CELL.controller.homing_time_constant_s == 0.0
     assert not CELL.controller.feedback_frame_integration and not CELL.controller.observer

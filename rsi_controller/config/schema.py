@@ -107,9 +107,10 @@ class LimitsConfig:
 
 @dataclass(frozen=True)
 class IdentificationConfig:
-    """Online identification of the arms' inertial parameters (control/identify.py)."""
+    """Online identification of the arms' inertial parameters (control/identify.py); on by
+    default, it acts only in the modes with feedforward."""
 
-    enabled: bool = False
+    enabled: bool = True
     payload_mass_range: float = 0.5  # payload mass (and inertia) within +-50 % of the cell's
     payload_com_range_m: float = 0.05  # payload centre of mass within 50 mm of the cell's
     link_mass_range: float = 0.1  # each arm link within +-10 % of the arm data

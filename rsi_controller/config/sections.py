@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -343,8 +344,15 @@ def _controller(top: _Section) -> ControllerConfig:
         identification=_identification(sec),
     )
     sec.done()
-    if ctl.identification.enabled and ctl.mode not in ("ff", "ff+fb"):
-        sec.error("identification", "enabled: needs a mode with feedforward (ff or ff+fb)")
+    # (An invalid mode is reported as such, not once more here.)
+    if ctl.identification.enabled and ctl.mode is not None and ctl.mode not in ("ff", "ff+fb"):
+        written = sec.data.get("identification")
+        if isinstance(written, dict) and "enabled" in written:
+            sec.error("identification", "enabled: needs a mode with feedforward (ff or ff+fb)")
+        else:
+            # The default, in a mode with no feedforward to correct: nothing to identify for.
+            off = dataclasses.replace(ctl.identification, enabled=False)
+            ctl = dataclasses.replace(ctl, identification=off)
     return ctl
 
 
