@@ -334,9 +334,14 @@ def test_cell_section_defaults_on_and_is_checked() -> None:
         parse_cell(bad, source="bad.yaml", base=default_cell_path().parent)
     text_err = str(info.value)
     assert "identification.gate" in text_err and "identification.bogus" in text_err
-    fb_only = on.replace("  mode: ff+fb", "  mode: fb", 1)
-    with pytest.raises(ConfigError, match="needs a mode with feedforward"):
-        parse_cell(fb_only, source="fb.yaml", base=default_cell_path().parent)
+    # Asked for in a mode without feedforward (a cell written out from such a run): inactive.
+    fb_only = parse_cell(
+        on.replace("  mode: ff+fb", "  mode: none", 1),
+        source="none.yaml",
+        base=default_cell_path().parent,
+    )
+    assert not fb_only.controller.identification.enabled
+    assert Compensator(fb_only).identifier is None
 
 
 def test_a_step_put_back_puts_the_feedforward_model_back() -> None:

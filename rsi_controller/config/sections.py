@@ -344,15 +344,11 @@ def _controller(top: _Section) -> ControllerConfig:
         identification=_identification(sec),
     )
     sec.done()
-    # (An invalid mode is reported as such, not once more here.)
     if ctl.identification.enabled and ctl.mode is not None and ctl.mode not in ("ff", "ff+fb"):
-        written = sec.data.get("identification")
-        if isinstance(written, dict) and "enabled" in written:
-            sec.error("identification", "enabled: needs a mode with feedforward (ff or ff+fb)")
-        else:
-            # The default, in a mode with no feedforward to correct: nothing to identify for.
-            off = dataclasses.replace(ctl.identification, enabled=False)
-            ctl = dataclasses.replace(ctl, identification=off)
+        # Identification corrects the feedforward's model: in a mode without one it has nothing
+        # to do (a cell written out from a run in such a mode still says enabled, the default).
+        off = dataclasses.replace(ctl.identification, enabled=False)
+        ctl = dataclasses.replace(ctl, identification=off)
     return ctl
 
 
