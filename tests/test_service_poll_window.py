@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+import test_service_runtime
 import yaml
 from e2e_helpers import write_cell
 from test_service_runtime import krc_packet, replies
@@ -23,6 +24,9 @@ from test_service_runtime import krc_packet, replies
 from rsi_controller.config import ConfigError, load_cell
 from rsi_controller.service.poll_window import EARLY_LIMIT_S, PollWindow
 from rsi_controller.service.runtime import Service
+
+#: The socket shell's fixture: a service on free loopback ports and a KRC socket.
+service = test_service_runtime.service
 
 CYCLE_S = 0.012
 LEAD_S, TAIL_S = 0.0003, 0.0005
@@ -38,18 +42,6 @@ class SteppingClock:
         self.t += self.step_s
         self.readings += 1
         return self.t
-
-
-@pytest.fixture
-def service(tmp_path: Path):
-    cell = write_cell(tmp_path)
-    svc = Service(cell)
-    svc.open()
-    krc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    krc.bind(("127.0.0.1", 0))
-    yield svc, krc, cell
-    krc.close()
-    svc.close()
 
 
 def window_of(svc: Service, clock) -> PollWindow:  # type: ignore[no-untyped-def]
@@ -156,7 +148,7 @@ def test_a_timer_that_fires_far_too_early_does_nothing(service):
 
 def test_the_window_is_configured_in_the_cell_and_bounded(tmp_path: Path) -> None:
     cell = write_cell(tmp_path)
-    assert cell.service.realtime.poll_lead_ms == 0.3
+    assert cell.service.realtime.poll_lead_ms == 0.0  # off by default (docs/design.md)
     assert cell.service.realtime.poll_tail_ms == 0.5
     data = yaml.safe_load(cell.source.read_text())
     data["service"]["realtime"]["poll_lead_ms"] = 5.0  # more than the bound: refused
