@@ -511,7 +511,7 @@ def link_figure(
     ax_l.yaxis.get_major_locator().set_params(integer=True)
     ax_g.axhline(cycle_ms, color="k", linestyle=":", linewidth=0.8, label=f"cycle {cycle_ms:g} ms")
     top = max(
-        (float(np.max(np.diff(v[2].astype(np.int64)))) for v in links.values() if v[2].size > 1),
+        (float(np.diff(v[2].astype(np.int64)).max()) for v in links.values() if v[2].size > 1),
         default=cycle_ms,
     )
     ax_g.set_ylim(0.0, max(3.0 * cycle_ms, 1.1 * top))
