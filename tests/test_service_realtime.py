@@ -94,3 +94,72 @@ def test_locked_memory_does_not_read_in_every_mapped_page() -> None:
     mapped_not_resident = before["VmSize"] - before["VmRSS"]
     assert after["VmRSS"] - before["VmRSS"] < 0.25 * mapped_not_resident
     assert lock["on_fault"] is True
+
+
+def test_the_service_threads_run_real_time_just_below_the_reply_path(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A thread left time-shared (at the parent's nice) that holds the GIL when a packet
+    arrives keeps the SCHED_FIFO reply path waiting for as long as the host's other work keeps
+    that thread off a CPU: soaks under load saw packets wait 11-22 ms in the socket with the
+    emulator on time. The recorder's and the log writer's threads (started before the set-up)
+    must run real-time too, one priority below the reply path so that it still preempts them."""
+    script = (
+        "import json, os, sys\n"
+        "from pathlib import Path\n"
+        "from rsi_controller.service.logs import QueuedWriter\n"
+        "from rsi_controller.service.recorder import Recorder\n"
+        "from tests.test_service_realtime import cell_with\n"
+        "from rsi_controller.service.realtime import RealtimeSetup\n"
+        "recorder = Recorder(Path(sys.argv[1]) / 'r.controller.parquet')\n"
+        "writer = QueuedWriter(open(os.devnull, 'w'))\n"
+        "lines = []\n"
+        "setup = RealtimeSetup(cell_with(sched_fifo_priority=10, lock_memory=False,\n"
+        "    gc_freeze=False, cpu_dma_latency=False, event_loop='asyncio'))\n"
+        "report = setup.apply(lambda event, **f: lines.append(f))\n"
+        "def policy(tid):\n"
+        "    return [os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority]\n"
+        "threads = {'recorder': recorder._thread.native_id, 'writer': writer._thread.native_id}\n"
+        "out = {'report': report, 'main': policy(0),\n"
+        "       'threads': {k: policy(t) for k, t in threads.items()}}\n"
+        "setup.close(); recorder.close(); writer.close()\n"
+        "print(json.dumps(out))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+        cwd=default_cell_path().parents[1],
+    )
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    report = result["report"]
+    if not report["sched_fifo"]["granted"]:  # without CAP_SYS_NICE: nothing raised, and said so
+        assert report["helper_threads"] == {
+            "granted": False,
+            "why": "no SCHED_FIFO for the service",
+        }
+        return
+    assert result["main"] == [os.SCHED_FIFO, 10]
+    assert result["threads"] == {"recorder": [os.SCHED_FIFO, 9], "writer": [os.SCHED_FIFO, 9]}
+    assert report["helper_threads"]["granted"] is True
+    assert report["helper_threads"]["priority"] == 9
+    assert {"recorder", "log-writer"} <= set(report["helper_threads"]["threads"])
+
+
+def test_the_gil_is_handed_over_within_half_a_millisecond_while_running() -> None:
+    """A helper thread holding the GIL keeps it up to ``sys.getswitchinterval()`` (5 ms by
+    default) before the reply path can take it; the set-up shortens it for the run and gives
+    the old value back on close."""
+    before = sys.getswitchinterval()
+    setup = RealtimeSetup(cell_with(lock_memory=False, gc_freeze=False, event_loop="asyncio"))
+    try:
+        report = setup.apply(lambda event, **fields: None)
+        assert sys.getswitchinterval() == pytest.approx(0.0005)
+        assert report["switch_interval"] == {
+            "granted": True,
+            "ms": 0.5,
+            "was_ms": round(before * 1e3, 3),
+        }
+    finally:
+        setup.close()
+    assert sys.getswitchinterval() == before

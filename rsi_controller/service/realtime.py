@@ -15,6 +15,16 @@ the ``realtime`` line, with what was asked, what was granted and why not:
   Needs write access to the device (root, or a udev rule on the sensor PC).
 * ``cpu_affinity`` and ``sched_fifo_priority`` as configured (``CAP_SYS_NICE`` /
   ``LimitRTPRIO`` for SCHED_FIFO).
+* ``helper_threads``: with SCHED_FIFO granted, the service's other Python threads (the
+  recorder's writer, the log writer, the metrics server; started before the set-up, so still
+  time-shared at the parent's nice) go to SCHED_FIFO one priority below the reply path. A
+  thread holding the GIL when a packet arrives keeps the reply path waiting until it runs
+  again: time-shared, that is as long as the host's other work keeps it off a CPU (soaks
+  under load saw packets wait 11-22 ms in the socket while the emulator was on time). One
+  below: the reply path still preempts them on a shared core.
+* ``switch_interval``: ``sys.setswitchinterval`` 0.5 ms while running (given back on close): a
+  thread holding the GIL keeps it up to that long before the waiting reply path may take it
+  (5 ms by default, almost half a 12 ms cycle).
 * ``gc_freeze``: start-up objects out of the collector's generations (a full collection with the
   start-up history costs 15-26 ms, more than a cycle).
 * ``event_loop``: ``uvloop`` when configured and installed, else the standard asyncio loop
@@ -29,6 +39,8 @@ import gc
 import os
 import resource
 import struct
+import sys
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -36,6 +48,8 @@ from rsi_controller.config import CellConfig
 
 CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
 _MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
+#: How long a thread holding the GIL keeps it before a waiting one may take it (module doc).
+SWITCH_INTERVAL_S = 0.0005
 
 Log = Callable[..., None]
 
@@ -63,6 +77,7 @@ class RealtimeSetup:
     def __init__(self, cell: CellConfig) -> None:
         self.config = cell.service.realtime
         self._dma_fd: int | None = None
+        self._switch_interval_was: float | None = None
         self.report: dict[str, Any] = {}
 
     def apply(self, log: Log) -> dict[str, Any]:
@@ -91,6 +106,21 @@ class RealtimeSetup:
                 }
         else:
             report["sched_fifo"] = {"asked": False}
+        if rt.sched_fifo_priority > 0:
+            report["helper_threads"] = (
+                _helper_threads_to_fifo(max(1, rt.sched_fifo_priority - 1))
+                if report["sched_fifo"]["granted"]
+                else {"granted": False, "why": "no SCHED_FIFO for the service"}
+            )
+        else:
+            report["helper_threads"] = {"asked": False}
+        self._switch_interval_was = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        report["switch_interval"] = {
+            "granted": True,
+            "ms": SWITCH_INTERVAL_S * 1e3,
+            "was_ms": round(self._switch_interval_was * 1e3, 3),
+        }
         if rt.gc_freeze:
             gc.collect()
             gc.freeze()
@@ -117,10 +147,37 @@ class RealtimeSetup:
         return {"granted": True, "us": 0}
 
     def close(self) -> None:
-        """Release the cpu_dma_latency request (the other settings end with the process)."""
+        """Release the cpu_dma_latency request and give the switch interval back (the other
+        settings end with the process)."""
         if self._dma_fd is not None:
             os.close(self._dma_fd)
             self._dma_fd = None
+        if self._switch_interval_was is not None:
+            sys.setswitchinterval(self._switch_interval_was)
+            self._switch_interval_was = None
+
+
+def _helper_threads_to_fifo(priority: int) -> dict[str, Any]:
+    """Every other live Python thread to SCHED_FIFO at ``priority`` (module doc: why)."""
+    me = threading.get_native_id()
+    raised: list[str] = []
+    refused: dict[str, str] = {}
+    for thread in threading.enumerate():
+        tid = thread.native_id
+        if tid is None or tid == me or not thread.is_alive():
+            continue
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except ProcessLookupError:  # ended meanwhile: nothing left to hold the GIL
+            continue
+        except OSError as exc:
+            refused[thread.name] = exc.strerror or str(exc)
+            continue
+        raised.append(thread.name)
+    report: dict[str, Any] = {"granted": not refused, "priority": priority, "threads": raised}
+    if refused:
+        report["why"] = "; ".join(f"{name}: {why}" for name, why in refused.items())
+    return report
 
 
 def event_loop_choice(wanted: str) -> tuple[Callable[[], Any] | None, dict[str, Any]]:
@@ -134,4 +191,4 @@ def event_loop_choice(wanted: str) -> tuple[Callable[[], Any] | None, dict[str, 
     return None, {"asked": False, "loop": "asyncio"}
 
 
-__all__ = ["CPU_DMA_LATENCY", "RealtimeSetup", "event_loop_choice"]
+__all__ = ["CPU_DMA_LATENCY", "SWITCH_INTERVAL_S", "RealtimeSetup", "event_loop_choice"]
