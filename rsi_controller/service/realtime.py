@@ -19,9 +19,10 @@ the ``realtime`` line, with what was asked, what was granted and why not:
   recorder's writer, the log writer, the metrics server; started before the set-up, so still
   time-shared at the parent's nice) go to SCHED_FIFO one priority below the reply path. A
   thread holding the GIL when a packet arrives keeps the reply path waiting until it runs
-  again: time-shared, that is as long as the host's other work keeps it off a CPU (soaks
-  under load saw packets wait 11-22 ms in the socket while the emulator was on time). One
-  below: the reply path still preempts them on a shared core.
+  again: time-shared, that is as long as the host's other work keeps it off a CPU (a soak at
+  load average 5: the reply path 16 ms in ``futex`` while the recorder's thread, nice 10, was
+  runnable and got 10 ms of CPU in 90). One below: the reply path still preempts them on a
+  shared core.
 * ``switch_interval``: ``sys.setswitchinterval`` 0.5 ms while running (given back on close): a
   thread holding the GIL keeps it up to that long before the waiting reply path may take it
   (5 ms by default, almost half a 12 ms cycle).
