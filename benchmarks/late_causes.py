@@ -53,7 +53,9 @@ SYS_IDLE = {"7", "232", "270", "271", "281"}  # poll, epoll_wait, pselect6, ppol
 # ---------------------------------------------------------------- sampling
 
 
-def _find(marker: bytes) -> int | None:
+def _find(cell: bytes, marker: bytes) -> int | None:
+    """The process of this soak (its copied cell among the arguments) with ``marker`` too:
+    other soaks and emulators may run on the same machine."""
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
@@ -61,7 +63,7 @@ def _find(marker: bytes) -> int | None:
             argv = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if argv and not argv[0].endswith(b"chrt") and marker in argv:
+        if argv and not argv[0].endswith(b"chrt") and cell in argv and marker in argv:
             return int(entry)
     return None
 
@@ -82,7 +84,7 @@ def _threads(pid: int) -> list[str]:
     return out
 
 
-def sample(path: Path, period_s: float, stop_after_s: float) -> None:
+def sample(path: Path, cell: Path, period_s: float, stop_after_s: float) -> None:
     """Sample until the soak's processes are gone (or ``stop_after_s``): one line per period."""
     service = emulator = None
     seen = False
@@ -90,8 +92,8 @@ def sample(path: Path, period_s: float, stop_after_s: float) -> None:
     with path.open("w", buffering=1 << 20) as out:
         while time.time() < end:
             t = time.time()
-            service = service or _find(b"--log-format")
-            emulator = emulator or _find(b"rsi_emulator")
+            service = service or _find(bytes(cell), b"--log-format")
+            emulator = emulator or _find(bytes(cell), b"rsi_emulator")
             parts = [f"{t:.6f}"]
             for pid, kind in ((service, "S"), (emulator, "E")):
                 if pid is None:
@@ -318,7 +320,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     samples = args.work / "samples.txt"
     if args.sample:
-        sample(samples, args.period_ms / 1e3, stop_after_s=4 * 3600)
+        cell = (args.work / "work" / "cell.yaml").resolve()  # where soak.py copies the cell
+        sample(samples, cell, args.period_ms / 1e3, stop_after_s=4 * 3600)
         return 0
     if not args.analyse_only:
         args.work.mkdir(parents=True, exist_ok=True)
@@ -329,7 +332,8 @@ def main(argv: list[str] | None = None) -> int:
         sampler = subprocess.Popen(sampler_cmd)
         try:
             soak = [sys.executable, str(REPO / "benchmarks" / "soak.py"), *args.soak_args]
-            soak += ["--work", str(args.work / "work"), "--out", str(args.work / "soak.json")]
+            work = (args.work / "work").resolve()  # absolute: the sampler finds it in argv
+            soak += ["--work", str(work), "--out", str(args.work / "soak.json")]
             rc = subprocess.call(soak)
         finally:
             sampler.terminate()
