@@ -10,14 +10,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from e2e_helpers import write_cell, write_scenario
 from stop_paths import PATHS, run_path
 
+from rsi_controller.analysis.metrics import load_truth
 from rsi_controller.recording import LINKS, read_recording
+from rsi_controller.service.session import RunSpec, run_session
 
 
 def _states(result) -> list[str]:
     events = [json.loads(x) for x in result.log.read_text().splitlines() if x.strip()]
     return [str(e["after"]) for e in events if e["event"] == "safety_state"]
+
+
+def _triggers(result) -> list[str]:
+    events = [json.loads(x) for x in result.log.read_text().splitlines() if x.strip()]
+    return [str(e["trigger"]) for e in events if e["event"] == "safety_state"]
 
 
 def _krc_states(result) -> dict[str, str]:
@@ -42,15 +50,51 @@ def test_a_stop_of_both_arms_keeps_the_platform_still(tmp_path: Path, name: str)
 
 
 def test_master_link_loss_the_slave_compensates_its_braking(tmp_path: Path):
-    result, fig = run_path(tmp_path, PATHS["master_link_lost"])
-    assert _states(result)[:2] == ["running", "stopping"]
+    # Noise-free, so the figure is the stop's own transient, not the feedback's noise.
+    result, fig = run_path(tmp_path, PATHS["master_link_lost"], noise_mm=0.0)
+    # (A noise-free camera reads as frozen: degraded, the feedback out, before the stop.)
+    assert _triggers(result)[-2:] == ["master_link_lost", "ramp_done"], _triggers(result)
     assert result.emulator["links"]["master"]["broke_off"], "the master's KRC broke off and braked"
     assert result.emulator["links"]["slave"]["state"] == "stopped"
     # Before the slave compensated the master's braking it kept compensating a master moving on
-    # at its last velocity until the loss was noticed: 2 mm of sway, 30x the running residual.
-    # Now the braking transient is below the camera-noise floor of the feedback, whose peaks
-    # reach about twice its RMS on their own.
-    assert fig["ratio"] <= 2.5, fig
+    # at its last velocity until the loss was noticed: 2 mm of sway. Then, with the loss
+    # noticed after three slave packets without a master packet, the braking model started
+    # late, nothing paid back and its velocity mirrored a lead too short: 0.085-0.16 mm peak.
+    # Noticed on the cycle clock (the shell waits briefly for a master packet due now), the
+    # braking from the last measured cycle, what was missed paid back: ~0.02 mm.
+    assert fig["peak_window_mm"] <= 0.05, fig
+
+
+@pytest.mark.slow
+def test_master_link_loss_with_camera_noise_is_within_twice_the_running_residual(tmp_path: Path):
+    _, fig = run_path(tmp_path, PATHS["master_link_lost"])
+    assert fig["ratio"] <= 2.2, fig
+
+
+def test_a_late_master_packet_does_not_stop_the_session(tmp_path: Path):
+    """One master packet a cycle late mid-stroke: the slave takes that cycle for a missing one
+    and pays back what it then compensated wrongly; the session goes on, the platform still."""
+    cell = write_cell(tmp_path, rest_s=1.0, safety={"link_silent_cycles": 25})
+    at = 1.0 + 1.25 + 0.024  # mid-stroke, near top speed
+    scenario = write_scenario(
+        tmp_path,
+        "camera: {noise_mm: 0, noise_mrad: 0}\nfaults:\n"
+        f"  - {{kind: delay, link: master, direction: from_krc, delay_ms: 15, "
+        f"probability: 1.0, start_s: {at}, end_s: {at + 0.012}}}\n",
+    )
+    result = run_session(
+        RunSpec(name="late", cell=cell, out_dir=tmp_path / "out", duration_s=3.5, scenario=scenario)
+    )
+    # Every packet to the end of the run was answered running (a noise-free camera reads as
+    # frozen: degraded); only the emulator's end then silences both links.
+    _, rows = read_recording(result.recording)
+    assert set(rows["state"]) <= {"waiting", "running", "degraded"}, set(rows["state"])
+    master = result.emulator["links"]["master"]
+    assert master["late"] >= 1 and not master["broke_off"], master
+    truth = load_truth(result.truth)
+    # One late packet gave the platform 0.044 mm before (a cycle of motion compensated that
+    # the master never made, the hold of its KRC never paid back); now 0.013 mm.
+    assert float(truth.xy_mm[truth.t > at - 0.5].max()) <= 0.025
 
 
 @pytest.mark.slow

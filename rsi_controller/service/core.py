@@ -346,7 +346,7 @@ class ServiceCore:
 
     def _decide(self, ch: Channel, packet: KrcPacket, now_s: float) -> tuple[FloatArray, bool]:
         guard, ahead, ch.ahead = ch.guard, ch.ahead, None
-        self.master_watch.on_packet(ch.link.role)
+        self.master_watch.on_packet(ch.link.role, packet.ipoc)
         if not guard.started:
             if packet.axis_actual is None:  # RSI 2.x first packet carries only the IPOC
                 return np.zeros(6), False

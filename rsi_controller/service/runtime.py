@@ -18,6 +18,7 @@ import asyncio
 import contextlib
 import faulthandler
 import re
+import select
 import signal
 import socket
 import struct
@@ -33,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 from rsi_controller.config import CellConfig
 from rsi_controller.service.core import ServiceCore
 from rsi_controller.service.logs import RateLimiter, get_logger
+from rsi_controller.service.master_watch import MASTER_WAIT_S
 from rsi_controller.service.poll_window import TIMER_SLACK_S, PollWindow, warm_codec
 from rsi_controller.service.realtime import RealtimeSetup, event_loop_choice
 from rsi_controller.service.recorder import Recorder, free_name
@@ -227,12 +229,16 @@ class Service:
         # other link (both KRCs send at about the same instant) is answered before either
         # link's recording row and next command (computed ahead) are done.
         answered = []
-        for n in (name, *(other for other in self.socks if other != name)):
+        order = [name, *(other for other in self.socks if other != name)]
+        if self._wait_for_master():  # the master's packet came: it is answered (seen) first
+            order = [self.cell.master.name, self.cell.slave.name]
+        for n in order:
             try:
                 if self._answer_newest(n):
                     answered.append(n)
             except Exception as exc:
                 self._contain(f"{n} reader", exc)
+        self.core.master_watch.waited_for_master = False
         for n in answered:
             try:
                 self.core.after_reply(n)
@@ -279,6 +285,21 @@ class Service:
         except Exception as exc:
             self._contain("poll window", exc)
         self._arm_poll_window()  # also after a timer that fired too early (nothing done)
+
+    def _wait_for_master(self) -> bool:
+        """Before the slave's reply: wait briefly for a master packet due at about the same
+        instant (service/master_watch.py); True if one came. In vain, the watch is told so."""
+        watch, sock = self.core.master_watch, self.socks[self.cell.master.name]
+        if not watch.master_due():
+            return False
+        queued, _, _ = select.select([self.socks[self.cell.slave.name], sock], [], [], 0)
+        if sock in queued:
+            return True
+        if not queued:
+            return False  # no slave packet waiting (a periodic check): nothing to wait for
+        readable, _, _ = select.select([sock], [], [], MASTER_WAIT_S)
+        watch.waited_for_master = not readable
+        return bool(readable)
 
     def _answer_newest(self, name: str) -> bool:
         """Answer the newest queued packet of ``name``, if there is one; True if answered."""
