@@ -68,8 +68,13 @@ PAYBACK_CYCLES = 4
 PAYBACK_DONE_RAD = 1e-7
 #: How long the slave's reply may wait for a master packet due at about the same instant
 #: (the two KRCs in phase): far above a KRC's send jitter and a cell network's (tens of us),
-#: a twelfth of a 12 ms cycle, added to the slave's latency only in the cycles it waits.
+#: and at most a twelfth of the cycle (a 4 ms cycle has less room), added to the slave's
+#: latency only in the cycles it waits (see ``master_wait_s``).
 MASTER_WAIT_S = 0.001
+
+
+def master_wait_s(cycle_s: float) -> float:
+    return min(MASTER_WAIT_S, cycle_s / 12.0)
 
 
 class MasterWatch:
@@ -282,4 +287,4 @@ def _ipoc_step(step: int | None, last: int | None, ipoc: int | None) -> int | No
     return ipoc - last if step is None else min(step, ipoc - last)
 
 
-__all__ = ["BRAKED_SPEED", "MASTER_WAIT_S", "PAYBACK_CYCLES", "MasterWatch"]
+__all__ = ["BRAKED_SPEED", "MASTER_WAIT_S", "PAYBACK_CYCLES", "MasterWatch", "master_wait_s"]

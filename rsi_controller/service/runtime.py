@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 from rsi_controller.config import CellConfig
 from rsi_controller.service.core import ServiceCore
 from rsi_controller.service.logs import RateLimiter, get_logger
-from rsi_controller.service.master_watch import MASTER_WAIT_S
+from rsi_controller.service.master_watch import master_wait_s
 from rsi_controller.service.poll_window import TIMER_SLACK_S, PollWindow, warm_codec
 from rsi_controller.service.realtime import RealtimeSetup, event_loop_choice
 from rsi_controller.service.recorder import Recorder, free_name
@@ -230,8 +230,11 @@ class Service:
         # link's recording row and next command (computed ahead) are done.
         answered = []
         order = [name, *(other for other in self.socks if other != name)]
-        if self._wait_for_master():  # the master's packet came: it is answered (seen) first
-            order = [self.cell.master.name, self.cell.slave.name]
+        try:
+            if self._wait_for_master():  # the master's packet came: answered (seen) first
+                order = [self.cell.master.name, self.cell.slave.name]
+        except Exception as exc:
+            self._contain("wait for master", exc)
         for n in order:
             try:
                 if self._answer_newest(n):
@@ -288,7 +291,8 @@ class Service:
 
     def _wait_for_master(self) -> bool:
         """Before the slave's reply: wait briefly for a master packet due at about the same
-        instant (service/master_watch.py); True if one came. In vain, the watch is told so."""
+        instant (service/master_watch.py); True if one came (or is queued). In vain, the watch
+        is told so: that master cycle is missing."""
         watch, sock = self.core.master_watch, self.socks[self.cell.master.name]
         if not watch.master_due():
             return False
@@ -297,7 +301,7 @@ class Service:
             return True
         if not queued:
             return False  # no slave packet waiting (a periodic check): nothing to wait for
-        readable, _, _ = select.select([sock], [], [], MASTER_WAIT_S)
+        readable, _, _ = select.select([sock], [], [], master_wait_s(self.cell.slave.cycle_s))
         watch.waited_for_master = not readable
         return bool(readable)
 
