@@ -269,8 +269,10 @@ def test_realtime_fault_schedule(cell, tmp_path: Path) -> None:  # type: ignore[
         proc.communicate(timeout=10)
     master, slave = summary.links["master"], summary.links["slave"]
     # 30 ms on every reply for 0.2 s: each of those ~17 cycles is late, the replies stale.
-    # (Upper bounds are loose: a stalled shared VM may add late cycles of its own.)
-    assert 14 <= slave["late"] <= 60 and slave["stale"] >= 14
+    # Both bounds are loose: a stalled shared VM may add late cycles of its own, and a stall
+    # inside the window sends fewer packets in it (13 seen on a loaded machine); without the
+    # fault there are none.
+    assert 10 <= slave["late"] <= 60 and slave["stale"] >= 10
     # Every packet sent twice for 0.2 s: the responder answers both, the KRC takes one.
     assert 10 <= master["duplicates"] <= 20
     # Packets held 40 ms: their replies answer old IPOCs.
