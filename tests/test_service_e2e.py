@@ -362,7 +362,18 @@ def test_session_ends_when_the_service_outlives_the_emulator_by_seconds(tmp_path
     # A long-run cell tolerates many seconds of link silence, so after the emulator has gone
     # the service still sees both links up and waits; the session's second stop request must
     # end it and return its summary (not cancel it and lose the run).
-    result, _ = run(tmp_path, "silent-tail", 1.0, NOISE, safety={"link_silent_cycles": 1500})
+    # The grace before the second request is short here: waiting it out is not the point.
+    cell = write_cell(tmp_path, safety={"link_silent_cycles": 1500})
+    spec = RunSpec(
+        name="silent-tail",
+        cell=cell,
+        out_dir=tmp_path / "out",
+        duration_s=1.0,
+        seed=3,
+        scenario=write_scenario(tmp_path, NOISE),
+        stop_grace_s=1.0,
+    )
+    result = run_session(spec)
     assert result.controller["state"] in ("stopping", "stopped")
     assert result.recording.is_file() and result.truth.is_file()
     assert int(result.emulator["cycles"]) > 0

@@ -41,6 +41,9 @@ class RunSpec:
     # The service's core for this run (tests: a core that injects a fault or a stop request at
     # a point of the task); None: the standard one.
     core_factory: Callable[[CellConfig, Recorder], ServiceCore] | None = None
+    # How long the service gets to stop by itself once the emulator has finished, before the
+    # second stop request ends it (a stop ramps, then the slave damps for a few seconds).
+    stop_grace_s: float = 10.0
 
 
 @dataclass
@@ -127,7 +130,9 @@ async def _run(spec: RunSpec, progress: Callable[[str], None] | None) -> RunResu
         try:
             # Shielded: on timeout wait_for would cancel the service's run, and with it the
             # summary; the second request below ends it cleanly instead.
-            final = await asyncio.wait_for(asyncio.shield(controller_task), timeout=10.0)
+            final = await asyncio.wait_for(
+                asyncio.shield(controller_task), timeout=spec.stop_grace_s
+            )
         except TimeoutError:
             service.request_stop("emulator finished (second request)")
             final = await controller_task
