@@ -54,27 +54,30 @@ def _events(result: RunResult) -> list[dict[str, object]]:
 
 
 def test_lost_cycles_leave_no_lasting_offset(tmp_path: Path):
-    # 10 % of the datagrams lost each way on both links for 30 s while both arms move (a 30 s
-    # stroke), then 3 s of rest. Every reply lost on its way to a KRC is an increment that KRC
-    # never applied. Feedforward only, so the slave rests with the master at the end and
-    # commanded minus measured is the offset alone, not the servo lag of a moving arm.
+    # 10 % of the datagrams lost each way on both links for 12 s while both arms move (a 12 s
+    # stroke), then 3.5 s of rest. Every reply lost on its way to a KRC is an increment that KRC
+    # never applied: over this stroke they add up to 0.16-0.35 deg per arm (seeds 5 and 6),
+    # the offset left if nothing took them back, against the 0.1 deg bound (a 30 s stroke's
+    # smaller increments added up to 0.08-0.28 deg, a weaker check for twice the run).
+    # Feedforward only, so the slave rests with the master at the end and commanded minus
+    # measured is the offset alone, not the servo lag of a moving arm.
     # The emulated KRCs count late replies against Timeout consecutively here: counted in
     # total (the emulator's default, the worse reading) 250 lost replies end RSI at 100, which
     # is what the Timeout is for; this test is about the offset the lost cycles leave.
     scenario = NOISE + (
         "krc: {timeout_counting: consecutive}\n"
         "faults:\n"
-        "  - {kind: loss, link: both, direction: both, start_s: 1.0, end_s: 31.0,"
+        "  - {kind: loss, link: both, direction: both, start_s: 1.0, end_s: 13.0,"
         " probability: 0.1}\n"
     )
-    # A 35 s lockstep run on a shared machine: allow a long wall-clock stall before a link
+    # A 16 s lockstep run on a shared machine: allow a long wall-clock stall before a link
     # counts as silent (this test is about lost cycles, not lost links).
     result = _run(
         tmp_path,
         "loss",
-        35.0,
+        16.5,
         scenario,
-        stroke_half_s=15.0,
+        stroke_half_s=6.0,
         rest_s=1.0,
         controller={"mode": "ff"},
         safety={"link_silent_cycles": 400},
@@ -89,7 +92,7 @@ def test_lost_cycles_leave_no_lasting_offset(tmp_path: Path):
     for role in ("master", "slave"):
         rows = _rows(result, role)
         t = recording_time(rows["ipoc"])
-        after = (t > 32.5) & (rows["state"] == "running")
+        after = (t > 14.5) & (rows["state"] == "running")
         assert after.sum() > 100
         offset = np.degrees(np.abs(rows["q_cmd"][after] - rows["q_actual"][after])).max()
         assert offset < 0.1, f"{role}: commanded - measured {offset:.4f} deg after the loss"
