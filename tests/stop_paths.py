@@ -37,10 +37,14 @@ from rsi_controller.service.session import RunResult, RunSpec, run_session
 SCENARIO = "camera: {noise_mm: %(noise_mm)g, noise_mrad: %(noise_mrad)g}\nplant: {run_on_after_rsi: true}\n"
 REST_S = 3.0
 STROKES = 2
-#: Into the last stroke's way out when the stop comes: the master is near its top speed, and
-#: the running part before it holds a whole stroke (the residual of steady operation).
-STOP_TASK_S = REST_S + 5.0 * (STROKES - 1) + 1.25
 BEFORE_S, AFTER_S = 2.0, 8.0
+
+
+def stop_task_s(strokes: int = STROKES) -> float:
+    """Into the last stroke's way out when the stop comes: the master is near its top speed,
+    and with two strokes the running part before it holds a whole one (the residual of steady
+    operation)."""
+    return REST_S + 5.0 * (strokes - 1) + 1.25
 
 
 class TriggerCore(ServiceCore):
@@ -63,7 +67,7 @@ class TriggerCore(ServiceCore):
 @dataclass(frozen=True)
 class StopPath:
     name: str
-    trigger: str | None = None  # "sigterm" | "fault": fired by the core at STOP_TASK_S
+    trigger: str | None = None  # "sigterm" | "fault": fired by the core at the stop time
     faults: str = ""  # emulator faults (YAML list items) starting at the emulated stop time
     cell: dict[str, Any] = field(default_factory=dict)
 
@@ -92,7 +96,7 @@ PATHS = {
 }
 
 
-def _cell(tmp: Path, path: StopPath) -> CellConfig:
+def _cell(tmp: Path, path: StopPath, strokes: int) -> CellConfig:
     import dataclasses
 
     kw = dict(path.cell)
@@ -100,8 +104,8 @@ def _cell(tmp: Path, path: StopPath) -> CellConfig:
     cell = write_cell(tmp, rest_s=REST_S, **kw)
     start = np.degrees(cell.master.start_pose)
     out = start + np.array(SHORT_STROKE_DEG)
-    keys = [(5.0 * i + 2.5 * j, out if j else start) for i in range(STROKES) for j in (0, 1)]
-    keys.append((5.0 * STROKES, start))
+    keys = [(5.0 * i + 2.5 * j, out if j else start) for i in range(strokes) for j in (0, 1)]
+    keys.append((5.0 * strokes, start))
     cell.task.file.write_text(
         "format: keyframes\nkeyframes:\n"
         + "".join(f"  - {{t: {t}, q_deg: {[round(float(a), 4) for a in q]}}}\n" for t, q in keys)
@@ -114,12 +118,20 @@ def _cell(tmp: Path, path: StopPath) -> CellConfig:
 
 
 def run_path(
-    tmp: Path, path: StopPath, seed: int = 3, noise_mm: float = 0.3
+    tmp: Path,
+    path: StopPath,
+    seed: int = 3,
+    noise_mm: float = 0.3,
+    strokes: int = STROKES,
+    after_s: float = AFTER_S,
 ) -> tuple[RunResult, dict[str, float]]:
-    """One path; ``noise_mm`` is the camera's position noise (its rotation noise scales along)."""
-    cell = _cell(tmp, path)
+    """One path; ``noise_mm`` is the camera's position noise (its rotation noise scales along).
+    A figure that needs no running residual (noise-free, judged on the peak alone) can be had
+    from one stroke and a shorter window after the stop."""
+    cell = _cell(tmp, path, strokes)
+    stop_s = stop_task_s(strokes)
     # The task clock starts when both links are up (a cycle or two into the run).
-    t_emulated = STOP_TASK_S + 0.024
+    t_emulated = stop_s + 0.024
     scenario = SCENARIO % {"noise_mm": noise_mm, "noise_mrad": noise_mm * 2 / 3}
     scenario += "faults:\n" + path.faults % {"t": t_emulated} if path.faults else ""
     factory: Callable[[CellConfig, Recorder], ServiceCore] | None = None
@@ -127,21 +139,21 @@ def run_path(
         kind = path.trigger
 
         def factory(c: CellConfig, r: Recorder) -> ServiceCore:
-            return TriggerCore(c, r, kind, STOP_TASK_S)
+            return TriggerCore(c, r, kind, stop_s)
 
     result = run_session(
         RunSpec(
             name=path.name,
             cell=cell,
             out_dir=tmp / "out",
-            duration_s=STOP_TASK_S + AFTER_S + 0.5,
+            duration_s=stop_s + after_s + 0.5,
             seed=seed,
             scenario=write_scenario(tmp, scenario),
             core_factory=factory,
         )
     )
     t_stop = _stop_time(result) if path.trigger is not None else t_emulated
-    return result, sway_figures(result.truth, _motion_start(result), t_stop)
+    return result, sway_figures(result.truth, _motion_start(result), t_stop, after_s)
 
 
 def _truth_time_of(result: RunResult, state_mask: Callable[[np.ndarray], np.ndarray]) -> float:
@@ -161,17 +173,21 @@ def _motion_start(result: RunResult) -> float:
     return _truth_time_of(result, lambda s: s == "running") + REST_S
 
 
-def sway_figures(truth_path: Path, t_motion: float, t_stop: float) -> dict[str, float]:
+def sway_figures(
+    truth_path: Path, t_motion: float, t_stop: float, after_s: float = AFTER_S
+) -> dict[str, float]:
     truth = load_truth(truth_path)
     xy = truth.xy_mm
     running = xy[(truth.t >= t_motion) & (truth.t < t_stop)]
-    window = xy[(truth.t >= t_stop - BEFORE_S) & (truth.t <= t_stop + AFTER_S)]
+    in_window = (truth.t >= t_stop - BEFORE_S) & (truth.t <= t_stop + after_s)
+    window = xy[in_window]
     rms = float(np.sqrt(np.mean(running**2)))
     peak = float(window.max())
     return {
         "t_stop_s": round(t_stop, 3),
         "running_rms_mm": round(rms, 4),
         "peak_window_mm": round(peak, 4),
+        "peak_after_stop_s": round(float(truth.t[in_window][np.argmax(window)]) - t_stop, 3),
         "ratio": round(peak / rms, 3),
         "window_covered_s": round(float(truth.t[-1]) - t_stop, 2),
     }

@@ -50,8 +50,13 @@ def test_a_stop_of_both_arms_keeps_the_platform_still(tmp_path: Path, name: str)
 
 
 def test_master_link_loss_the_slave_compensates_its_braking(tmp_path: Path):
-    # Noise-free, so the figure is the stop's own transient, not the feedback's noise.
-    result, fig = run_path(tmp_path, PATHS["master_link_lost"], noise_mm=0.0)
+    # Noise-free, so the figure is the stop's own transient, not the feedback's noise; judged on
+    # the peak alone, it needs no running residual: one stroke and 6 s after the stop (the peak
+    # comes 0.15-0.18 s after it, before the fix and after; two strokes and 8 s gave the same;
+    # the slave's Stop=1 goes out ~4.6 s after the stop).
+    result, fig = run_path(
+        tmp_path, PATHS["master_link_lost"], noise_mm=0.0, strokes=1, after_s=6.0
+    )
     # (A noise-free camera reads as frozen: degraded, the feedback out, before the stop.)
     assert _triggers(result)[-2:] == ["master_link_lost", "ramp_done"], _triggers(result)
     assert result.emulator["links"]["master"]["broke_off"], "the master's KRC broke off and braked"
@@ -61,7 +66,8 @@ def test_master_link_loss_the_slave_compensates_its_braking(tmp_path: Path):
     # noticed after three slave packets without a master packet, the braking model started
     # late, nothing paid back and its velocity mirrored a lead too short: 0.085-0.16 mm peak.
     # Noticed on the cycle clock (the shell waits briefly for a master packet due now), the
-    # braking from the last measured cycle, what was missed paid back: ~0.02 mm.
+    # braking from the last measured cycle, what was missed paid back: ~0.02 mm (this one-stroke
+    # path: 0.0785 mm before, 0.0196 mm after).
     assert fig["peak_window_mm"] <= 0.05, fig
 
 
