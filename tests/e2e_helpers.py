@@ -52,7 +52,7 @@ def write_cell(
     stroke_half_s: float = 2.5,
 ) -> CellConfig:
     """A copy of the default cell in ``tmp`` on free ports; ``task`` "stroke" (short) or "default"."""
-    data = yaml.safe_load(default_cell_path().read_text())
+    data = yaml.load(default_cell_path().read_text(), Loader=yaml.CSafeLoader)
     m, s, c = free_udp_ports(3)
     data["links"]["master"]["listen_port"] = m
     data["links"]["slave"]["listen_port"] = s
@@ -77,7 +77,7 @@ def write_cell(
     # few hundred ms, so tests that do not test link loss allow ~1 s (link-loss tests pass 25).
     data["safety"].update({"link_silent_cycles": 80, **(safety or {})})
     path = tmp / "cell.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    path.write_text(yaml.dump(data, Dumper=yaml.CSafeDumper, sort_keys=False))
     return load_cell(path)
 
 

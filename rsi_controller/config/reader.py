@@ -28,7 +28,12 @@ class _LineList(list[Any]):
     item_lines: list[int]
 
 
-class _LineLoader(yaml.SafeLoader):
+# libyaml's scanner and parser where PyYAML was built with it (the bundled cell parses in ~7 ms
+# instead of ~50): the same nodes with the same marks, constructed and resolved as below.
+_SafeLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _LineLoader(_SafeLoader):  # type: ignore[valid-type,misc]  # a base chosen at import
     """SafeLoader that remembers the line of every mapping key and sequence item."""
 
 

@@ -160,7 +160,9 @@ def load_arm(path: str | Path) -> ArmDescription:
     """Read and check the arm YAML (``models/kr20_r1820_2_e.yaml`` layout)."""
     source = Path(path)
     try:
-        data = yaml.safe_load(source.read_text(encoding="utf-8"))
+        # libyaml's safe loader where PyYAML has it: every model built reads this file.
+        loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+        data = yaml.load(source.read_text(encoding="utf-8"), Loader=loader)
     except (OSError, UnicodeDecodeError) as exc:
         raise ArmModelError(f"{source}: cannot read: {exc}") from None
     except yaml.YAMLError as exc:
