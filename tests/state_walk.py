@@ -33,55 +33,105 @@ ACTIVE_SET_SCRATCH = frozenset(("_a", "_kkt", "_edges", "_kkt_norm", "_lower", "
                                 "_target", "_point", "_row_price", "_layouts"))  # fmt: skip
 
 
-def _walk(a: Any, b: Any, path: str, seen: set[int], skip_names: frozenset[str]) -> list[str]:
-    """Where the object graphs ``a`` and ``b`` differ (exact equality, arrays by value)."""
+#: Values compared by ``==`` and nothing else, by exact type: the bulk of a graph's leaves.
+_PLAIN = frozenset((int, bool, str, bytes, type(None)))
+#: The attribute names left out of a class's instances (None: the whole object), per class.
+_SKIPS: dict[tuple[type, frozenset[str]], frozenset[str] | None] = {}
+
+
+def _skip(cls: type, skip_names: frozenset[str]) -> frozenset[str] | None:
+    key = (cls, skip_names)
+    if key not in _SKIPS:
+        if issubclass(cls, CellModel | MomentumRegressor):
+            _SKIPS[key] = None  # Pinocchio's workspace: scratch, the blocks a pure function of q
+        else:
+            # The state's name, not the state; the wall time a solve took.
+            skip = {"revision", "_changes", "solve_time_s"} | skip_names
+            if issubclass(cls, MomentumQp):
+                skip |= QP_BUFFERS
+            if issubclass(cls, ActiveSetSolver):
+                skip |= ACTIVE_SET_SCRATCH
+            if issubclass(cls, Compensator):
+                skip.add("_q")  # the model's configuration, both arms written before each use
+            _SKIPS[key] = frozenset(skip)
+    return _SKIPS[key]
+
+
+def _name(path: Any) -> str:
+    """The path of a node, from the chain of (parent, kind, key) it was reached by."""
+    parts = []
+    while isinstance(path, tuple):
+        path, kind, key = path
+        parts.append(f".{key}" if kind == "." else f"[{key}]" if kind == "i" else f"[{key!r}]")
+    return path + "".join(reversed(parts))
+
+
+def _walk(
+    a: Any, b: Any, path: Any, seen: set[int], skip_names: frozenset[str], out: list[str]
+) -> None:
+    """Append to ``out`` where the object graphs ``a`` and ``b`` differ (exact equality, arrays
+    by value). Paths are put together only where they are reported."""
     if a is b:
-        return []
-    if type(a) is not type(b):
-        return [f"{path}: {type(a).__name__} vs {type(b).__name__}"]
+        return
+    cls = type(a)
+    if cls is not type(b):
+        out.append(f"{_name(path)}: {cls.__name__} vs {type(b).__name__}")
+        return
+    if cls in _PLAIN:
+        if a != b:
+            out.append(_name(path))
+        return
     if isinstance(a, np.ndarray):
-        same = a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
-        return [] if same else [path]
+        # The same bytes are the same values (a cheap first look); else compared by value,
+        # where -0.0 equals 0.0 and any NaN another.
+        same_bytes = a.dtype == b.dtype and a.dtype.kind != "O" and a.shape == b.shape
+        if same_bytes and a.tobytes() == b.tobytes():
+            return
+        if not (a.shape == b.shape and np.array_equal(a, b, equal_nan=True)):
+            out.append(_name(path))
+        return
     if isinstance(a, float):
-        return [] if a == b or (math.isnan(a) and math.isnan(b)) else [path]
+        if not (a == b or (math.isnan(a) and math.isnan(b))):
+            out.append(_name(path))
+        return
     if isinstance(a, list | tuple | deque):
         if len(a) != len(b):
-            return [f"{path}: length {len(a)} vs {len(b)}"]
-        return [d for i, (x, y) in enumerate(zip(a, b, strict=True))
-                for d in _walk(x, y, f"{path}[{i}]", seen, skip_names)]  # fmt: skip
+            out.append(f"{_name(path)}: length {len(a)} vs {len(b)}")
+            return
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            if x is not y:
+                _walk(x, y, (path, "i", i), seen, skip_names, out)
+        return
     if isinstance(a, dict):
         if a.keys() != b.keys():
-            return [f"{path}: keys"]
-        return [d for key in a for d in _walk(a[key], b[key], f"{path}[{key!r}]", seen, skip_names)]
-    if type(a).__module__.startswith("rsi_controller") and hasattr(a, "__dict__"):
+            out.append(f"{_name(path)}: keys")
+            return
+        for key in a:
+            _walk(a[key], b[key], (path, "k", key), seen, skip_names, out)
+        return
+    if cls.__module__.startswith("rsi_controller") and hasattr(a, "__dict__"):
         if id(a) in seen:
-            return []
+            return
         seen.add(id(a))
-        if isinstance(a, CellModel | MomentumRegressor):
-            return []  # Pinocchio's workspace: scratch, the blocks a pure function of q
-        # The state's name, not the state; the wall time a solve took.
-        skip = {"revision", "_changes", "solve_time_s"} | skip_names
-        if isinstance(a, MomentumQp):
-            skip |= QP_BUFFERS
-        if isinstance(a, ActiveSetSolver):
-            skip |= ACTIVE_SET_SCRATCH
-        if isinstance(a, Compensator):
-            skip.add("_q")  # the model's configuration, both arms written before each use
-        return [
-            d
-            for name in vars(a).keys() - skip
-            for d in _walk(getattr(a, name), getattr(b, name), f"{path}.{name}", seen, skip_names)
-        ]
+        skip = _skip(cls, skip_names)
+        if skip is None:
+            return
+        for name in vars(a).keys() - skip:
+            _walk(getattr(a, name), getattr(b, name), (path, ".", name), seen, skip_names, out)
+        return
     if isinstance(a, Callable):  # type: ignore[arg-type]
-        return []  # a log function, a bound method: behaviour, not state
-    if type(a).__name__ in CLARABEL_TYPES:
-        return []  # the solver's workspace and settings (scratch: refilled before each solve)
-    if type(a).__module__.startswith("lxml"):
-        return []  # the XML parser of a codec: configured once, no state between packets
-    return [] if a == b else [path]
+        return  # a log function, a bound method: behaviour, not state
+    if cls.__name__ in CLARABEL_TYPES:
+        return  # the solver's workspace and settings (scratch: refilled before each solve)
+    if cls.__module__.startswith("lxml"):
+        return  # the XML parser of a codec: configured once, no state between packets
+    if a != b:
+        out.append(_name(path))
 
 
 def object_differences(a: Any, b: Any, skip: frozenset[str] = frozenset()) -> list[str]:
     """Paths (``Type.attr[i]...``) where ``a`` and ``b`` differ; attributes named in ``skip``
     are left out wherever they are."""
-    return _walk(a, b, type(a).__name__, set(), skip)
+    out: list[str] = []
+    _walk(a, b, type(a).__name__, set(), skip, out)
+    return out
