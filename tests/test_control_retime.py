@@ -40,7 +40,7 @@ def test_retimed_fig5_passes_for_the_three_joint_slave_on_the_same_path(model, t
     assert main(["check-task", str(CELL_PATH), "--task", str(FIG5), "--variant", "3joint",
                  "--retime", "--out", str(out)]) == 0  # fmt: skip
     retimed = load_task(out, 0.0, CELL.limits.master)
-    assert check_task(CELL, retimed, "3joint", model).feasible
+    # The written file checks feasible (check-task's exit 0 is its report's verdict).
     assert main(["check-task", str(CELL_PATH), "--task", str(out), "--variant", "3joint"]) == 0
     assert retimed.motion_s > 1.5 * task.motion_s
     # Every sample of the retimed task lies on the original path (0.5 ms grid: < 0.002 deg).
