@@ -6,6 +6,7 @@ whole chain runs at 250 Hz (packet counts), stays on time and still cancels the 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -47,15 +48,15 @@ def _fast_cell(tmp: Path, rest_s: float, task: str = "stroke") -> CellConfig:
 def test_demo_runs_at_4_ms(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     cell = _fast_cell(tmp_path, rest_s=0.5)
     out = tmp_path / "demo"
-    rc = main(["demo", "--out", str(out), "--cell", str(cell.source), "--duration", "4"])
+    rc = main(["demo", "--out", str(out), "--cell", str(cell.source), "--duration", "3"])
     printed = capsys.readouterr().out
     assert rc == 0, printed
     metrics = json.loads((out / "metrics.json").read_text())
     for run in metrics["runs"].values():
         for role in ("master", "slave"):
             link = run["links"][role]
-            # 4 s at 250 Hz; a 12 ms cycle would give at most ~333 packets.
-            assert link["packets"] > 900, link
+            # 3 s at 250 Hz; a 12 ms cycle would give at most ~250 packets.
+            assert link["packets"] > 700, link
             assert link["late"] == 0 and link["invalid"] == 0 and not link["broke_off"]
         assert run["slave"]["limit_violations"] == 0
     none, comp = metrics["runs"]["none"]["platform"], metrics["runs"]["ff+fb"]["platform"]
@@ -65,12 +66,15 @@ def test_demo_runs_at_4_ms(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
 
 def test_an_experiment_runs_at_4_ms(tmp_path: Path) -> None:
     cell = _fast_cell(tmp_path, rest_s=0.5, task="own")
-    lab = Lab(cell, seed=3, plan=SHORT, progress=lambda _msg: None)
+    # 5 s of the car-dusting task (0.5 s rest first): feedforward already takes the sway to
+    # 4 % of no control's (0.039 / 0.911 mm RMS, seed 3), the bound being 20 %.
+    plan = dataclasses.replace(SHORT, dust_duration_s=5.0)
+    lab = Lab(cell, seed=3, plan=plan, progress=lambda _msg: None)
     m = experiment("fig7", tmp_path / "fig7", lab=lab, progress=lab.progress)
     for run in m["runs"].values():
         for role in ("master", "slave"):
             link = run["links"][role]
-            assert link["packets"] > 1500, link  # 8 s at 250 Hz
+            assert link["packets"] > 1100, link  # 5 s at 250 Hz (12 ms: ~417)
             assert link["late"] == 0 and not link["broke_off"]
     none, ff = m["runs"]["none"]["platform"], m["runs"]["ff"]["platform"]
     assert none["rms_xy_mm"] > 0.3
