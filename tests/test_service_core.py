@@ -6,6 +6,7 @@ master that is not at the task's start pose, an IPOC-only first packet, a KRC re
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import re
@@ -24,6 +25,13 @@ CYCLE_MS = 12
 @pytest.fixture(scope="module")
 def cell() -> CellConfig:
     return load_cell(default_cell_path())
+
+
+@pytest.fixture(scope="module")
+def soon_moving(cell: CellConfig) -> CellConfig:
+    """The cell with 1.5 s of rest before the task instead of 30 s: for what happens once the
+    master moves, which the rest before it has no part in."""
+    return dataclasses.replace(cell, task=dataclasses.replace(cell.task, rest_s=1.5))
 
 
 def packet(ipoc: int, axes_deg: tuple[float, ...] | None) -> bytes:
@@ -109,13 +117,14 @@ class FailingCompensator(Compensator):
         return super().step(inputs, dt)
 
 
-def test_internal_error_ramps_both_arms_down_then_sends_stop(cell: CellConfig):
-    core = ServiceCore(cell, compensator=FailingCompensator(cell, fail_at=int(32.0 / 0.012)))
+def test_internal_error_ramps_both_arms_down_then_sends_stop(soon_moving: CellConfig):
+    cell = soon_moving
+    core = ServiceCore(cell, compensator=FailingCompensator(cell, fail_at=int(3.5 / 0.012)))
     sim = Cell(core, cell)
-    # Rest (30 s) plus 2 s of motion, then the compensator fails.
+    # Rest (1.5 s) plus 2 s of motion, then the compensator fails.
     while core.safety.state != State.FAULT:
         sim.cycle()
-        assert sim.t < 40.0
+        assert sim.t < 11.5
     assert "injected failure" in core.safety.first_cause
     speeds = []
     for _ in range(cell.safety.ramp_down_cycles + 5):
@@ -146,7 +155,8 @@ def test_master_away_from_the_task_start_is_not_streamed(cell: CellConfig):
     assert all(not np.any(ak) for _, ak, _ in sim.replies["master"])
 
 
-def test_corrections_not_applied_by_the_krc_fault_on_following_error(cell: CellConfig):
+def test_corrections_not_applied_by_the_krc_fault_on_following_error(soon_moving: CellConfig):
+    cell = soon_moving
     core = ServiceCore(cell)
     sim = Cell(core, cell, applies=("slave",))  # the master KRC ignores its corrections
     while core.safety.state != State.FAULT:
