@@ -3,6 +3,7 @@ refused with the numbers: ServiceCore fed hand-written KRC packets (no sockets).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -17,6 +18,12 @@ from rsi_controller.service.safety import State
 @pytest.fixture(scope="module")
 def cell() -> CellConfig:
     return load_cell(default_cell_path())
+
+
+@pytest.fixture(scope="module")
+def soon_moving(cell: CellConfig) -> CellConfig:
+    """The cell with 1.5 s of rest before the task instead of 30 s."""
+    return dataclasses.replace(cell, task=dataclasses.replace(cell.task, rest_s=1.5))
 
 
 def rob(ipoc: int, aipos_deg, aspos_deg=None, delay: int = 0) -> bytes:
@@ -100,7 +107,8 @@ def test_waiting_for_the_second_link_sends_exact_zeros(cell: CellConfig):
 
 
 @pytest.mark.parametrize("where", ["waiting", "running", "stopping", "fault"])
-def test_a_stop_request_ends_in_stop_from_every_state(cell: CellConfig, where: str):
+def test_a_stop_request_ends_in_stop_from_every_state(soon_moving: CellConfig, where: str):
+    cell = soon_moving  # the stop comes mid-stroke: the rest before it has no part in it
     core = ServiceCore(cell)
     sim = Cell(core, cell)
     if where == "waiting":
