@@ -23,6 +23,7 @@ observer's history holds arrays it only ever replaces).
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,29 +41,48 @@ class Saved:
 
 
 def _copy(value: Any) -> Any:
-    if hasattr(type(value), "STEP_STATE"):
-        return save(value)
-    if isinstance(value, np.ndarray):
-        return value.copy()
-    if isinstance(value, deque):
-        return deque(value, maxlen=value.maxlen)
-    if isinstance(value, list | dict | set):
-        return type(value)(value)
-    if isinstance(value, _IMMUTABLE) or _frozen_dataclass(value):
-        return value
-    raise TypeError(
-        f"cannot save a {type(value).__name__} as step state: give it a STEP_STATE of its own"
-    )
+    copier = _COPIERS.get(type(value))
+    if copier is None:
+        copier = _copier(type(value))
+        _COPIERS[type(value)] = copier
+    return copier(value)
 
 
-def _frozen_dataclass(value: Any) -> bool:
-    params = getattr(type(value), "__dataclass_params__", None)
+def _unchanged(value: Any) -> Any:
+    return value
+
+
+def _copy_deque(value: deque[Any]) -> deque[Any]:
+    return deque(value, maxlen=value.maxlen)
+
+
+def _copier(kind: type) -> Callable[[Any], Any]:
+    """How a value of this type is copied: it depends on the type alone, so it is looked up
+    once per type (a step's state is saved and put back every cycle)."""
+    if hasattr(kind, "STEP_STATE"):
+        return save
+    if issubclass(kind, np.ndarray):
+        return np.ndarray.copy
+    if issubclass(kind, deque):
+        return _copy_deque
+    if issubclass(kind, list | dict | set):
+        return kind
+    if issubclass(kind, _IMMUTABLE) or _frozen_dataclass_type(kind):
+        return _unchanged
+    raise TypeError(f"cannot save a {kind.__name__} as step state: give it a STEP_STATE of its own")
+
+
+_COPIERS: dict[type, Callable[[Any], Any]] = {}
+
+
+def _frozen_dataclass_type(kind: type) -> bool:
+    params = getattr(kind, "__dataclass_params__", None)
     return params is not None and bool(params.frozen)
 
 
 def save(obj: Any) -> Saved:
     """A copy of ``obj``'s ``STEP_STATE`` (and of the objects it holds that have one)."""
-    return Saved(type(obj), tuple((name, _copy(getattr(obj, name))) for name in obj.STEP_STATE))
+    return Saved(type(obj), tuple([(name, _copy(getattr(obj, name))) for name in obj.STEP_STATE]))
 
 
 def restore(obj: Any, saved: Saved, *, last_use: bool = False) -> None:

@@ -70,7 +70,7 @@ class Ahead:
     master: tuple[FloatArray, FloatArray] | None = None  # slave: the master state it took
     master_task_t: float | None = None  # slave: the task time it took (the preview's input)
     krc_now_s: float = 0.0  # slave: the KRC time it took (camera freshness, estimate)
-    compensator_before: CompensatorState | None = None
+    compensator_revision: int | None = None  # slave: the compensator's state it started from
     compensator_after: CompensatorState | None = None
     command: SlaveCommand | None = None
     feedback_scale: float = 0.0
@@ -154,7 +154,7 @@ def plan_ahead(core: ServiceCore, name: str) -> None:
         cmd = core._slave_step(ch, (q_master, qd_master), krc_now_s, scale, task_t)
         after = core.compensator.state()
     finally:
-        _put_back(core, before)
+        _put_back(core, before)  # its copies are handed back: only its revision is kept
     if cmd.diagnostics.fallback:
         return  # a failing solver is counted and judged on the full path
     ch.ahead = Ahead(
@@ -165,7 +165,7 @@ def plan_ahead(core: ServiceCore, name: str) -> None:
         master=(q_master, qd_master),
         master_task_t=task_t,
         krc_now_s=krc_now_s,
-        compensator_before=before,
+        compensator_revision=before.revision,
         compensator_after=after,
         command=cmd,
         feedback_scale=scale,
@@ -174,7 +174,7 @@ def plan_ahead(core: ServiceCore, name: str) -> None:
 
 def _put_back(core: ServiceCore, before: CompensatorState) -> None:
     try:
-        core.compensator.restore(before)
+        core.compensator.restore(before, last_use=True)
     except Exception as exc:
         # The controller's state is no longer known: the session must not go on with it.
         core.internal_error(f"compute ahead could not restore the compensator: {exc!r}")
@@ -198,7 +198,7 @@ def _holds(core: ServiceCore, ch: Channel, ahead: Ahead, packet: KrcPacket) -> b
         return False
     if ch.link.role == "master":
         return ahead.task_t == core.task_t + ch.link.cycle_s
-    assert ahead.master is not None and ahead.compensator_before is not None
+    assert ahead.master is not None and ahead.compensator_revision is not None
     q_master, qd_master = core._master_state()  # pure: the master streams (nominal)
     return (
         ahead.krc_now_s == core.krc_clock.now_s
@@ -206,7 +206,7 @@ def _holds(core: ServiceCore, ch: Channel, ahead: Ahead, packet: KrcPacket) -> b
         and ahead.feedback_scale == core._next_feedback_scale(ch.link.cycle_s)
         and _same(q_master, ahead.master[0])
         and _same(qd_master, ahead.master[1])
-        and core.compensator.revision == ahead.compensator_before.revision
+        and core.compensator.revision == ahead.compensator_revision
     )
 
 
