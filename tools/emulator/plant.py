@@ -52,9 +52,6 @@ from rsi_controller.dynamics import CellModel
 FloatArray = NDArray[np.float64]
 
 
-_LOWER6 = np.tril_indices(6, -1)
-
-
 class PlantError(ValueError):
     """The plant cannot be set up (e.g. the nominal pose cannot be held by tension-only cables)."""
 
@@ -288,7 +285,8 @@ class Plant:
                     pvy = vwy + owz * ex - owx * ez
                     pvz = vwz + owx * ey - owy * ex
                     # dL/dt = -u . (attachment velocity); damping only while taut.
-                    tension = max(0.0, k * stretch - c * (ux * pvx + uy * pvy + uz * pvz))
+                    pull = k * stretch - c * (ux * pvx + uy * pvy + uz * pvz)
+                    tension = pull if pull > 0.0 else 0.0  # as max(0.0, pull), without a call
                     fx, fy, fz = tension * ux, tension * uy, tension * uz
                     fx_sum += fx
                     fy_sum += fy
@@ -340,20 +338,22 @@ class Plant:
         self._accel[:6] = 0.0
         self._accel[6:] = qdd_arms
         bias = pin.rnea(self._model, self._data, q, v, self._accel)[:6]
-        m_inv = np.linalg.inv(self._m_pp(q)) if m_pp is None else m_pp
+        m_inv = self._m_pp_inverse(q) if m_pp is None else m_pp
         return m_inv @ (self._external_local(q, v) - bias)
 
-    def _m_pp(self, q: FloatArray) -> FloatArray:
-        # crba fills the upper triangle only.
-        m = pin.crba(self._model, self._data, q)[:6, :6].copy()
-        m[_LOWER6] = m.T[_LOWER6]
-        return m
+    def _m_pp_inverse(self, q: FloatArray) -> FloatArray:
+        """The inverse of the platform block of the mass matrix at ``q``.
+
+        That block is the composite inertia of the whole cell about the platform joint, which
+        crba leaves in ``Ycrb[1]``; a spatial inertia inverts in closed form (2 us against 20 us
+        for crba's block through numpy's general inverse)."""
+        pin.crba(self._model, self._data, q)
+        return np.asarray(self._data.Ycrb[1].inverse())
 
     # ------------------------------------------------------------------ integration
 
     def _advance_platform(self, q: FloatArray, twist_dt: FloatArray) -> FloatArray:
-        vfull = self._vfull
-        vfull[:] = 0.0
+        vfull = self._vfull  # the arms' entries stay zero: only the platform moves here
         vfull[:6] = twist_dt
         return np.asarray(pin.integrate(self._model, q, vfull))
 
@@ -386,7 +386,7 @@ class Plant:
         elif hold == "stage":
             m_inv = None
         else:
-            m_inv = np.linalg.inv(self._m_pp(q0))
+            m_inv = self._m_pp_inverse(q0)
             if hold == "cycle":
                 self._held_inverse = m_inv
         v = self._vfull_stage
@@ -396,7 +396,7 @@ class Plant:
             v[:6] = twist
             v[6:] = qd_arms
             bias = pin.rnea(model, data, q, v, accel)[:6]
-            inv = np.linalg.inv(self._m_pp(q)) if m_inv is None else m_inv
+            inv = self._m_pp_inverse(q) if m_inv is None else m_inv
             return inv @ (external(q, v) - bias)
 
         # Classical RK4 on (pose, twist); the stage poses are body twists integrated on SE(3)
