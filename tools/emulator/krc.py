@@ -123,6 +123,8 @@ class KrcCore:
         self.program = program
         self.start_pose = np.array(start_pose, dtype=float)
         self.programmed = self.start_pose.copy()
+        self._programmed_cart_of = b""
+        self._programmed_cart_value: tuple[float, ...] = ()
         self.total_correction = np.zeros(6)
         self.lower_corr = np.radians(files.context.axiscorr_lower_deg)
         self.upper_corr = np.radians(files.context.axiscorr_upper_deg)
@@ -189,7 +191,7 @@ class KrcCore:
         state = RobState(
             ipoc=self.ipoc,
             cart_actual=self.kinematics(self.q_actual),
-            cart_setpoint=self.kinematics(self.programmed),
+            cart_setpoint=self._programmed_cart(),
             axis_actual=self.q_actual,
             axis_setpoint=self.programmed,
             delay=self.delay_count,
@@ -200,6 +202,15 @@ class KrcCore:
         if self.packets == 1 and self.settings.first_packet_ipoc_only:
             return f'<Rob Type="KUKA"><IPOC>{self.ipoc}</IPOC></Rob>'.encode("ascii")
         return self.writer.build(state)
+
+    def _programmed_cart(self) -> tuple[float, ...]:
+        # The programmed pose holds still unless a program moves it: its forward kinematics
+        # is kept for the next packet.
+        key = self.programmed.tobytes()
+        if key != self._programmed_cart_of:
+            self._programmed_cart_value = tuple(self.kinematics(self.programmed))
+            self._programmed_cart_of = key
+        return self._programmed_cart_value
 
     def mark_sent(self, ipoc: int | None, t: float) -> None:
         """The shell's actual send time of this cycle's packet (latency reference)."""

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 from lxml import etree
@@ -88,24 +88,33 @@ class RobWriter:
 
     def build(self, state: RobState) -> bytes:
         d = self.decimals
-        mm_deg = lambda v: (  # noqa: E731 - local conversion table
-            v[0] * 1000.0,
-            v[1] * 1000.0,
-            v[2] * 1000.0,
-            math.degrees(v[3]),
-            math.degrees(v[4]),
-            math.degrees(v[5]),
-        )
+        num = _formatter(d)
+        cart_actual, cart_setpoint = state.cart_actual, state.cart_setpoint
+        degrees = math.degrees
         sources: dict[str, Sequence[float]] = {
-            "DEF_RIst": mm_deg(state.cart_actual),
-            "DEF_RSol": mm_deg(state.cart_setpoint),
-            "DEF_AIPos": [math.degrees(a) for a in state.axis_actual],
-            "DEF_ASPos": [math.degrees(a) for a in state.axis_setpoint],
+            "DEF_RIst": (
+                cart_actual[0] * 1000.0,
+                cart_actual[1] * 1000.0,
+                cart_actual[2] * 1000.0,
+                degrees(cart_actual[3]),
+                degrees(cart_actual[4]),
+                degrees(cart_actual[5]),
+            ),
+            "DEF_RSol": (
+                cart_setpoint[0] * 1000.0,
+                cart_setpoint[1] * 1000.0,
+                cart_setpoint[2] * 1000.0,
+                degrees(cart_setpoint[3]),
+                degrees(cart_setpoint[4]),
+                degrees(cart_setpoint[5]),
+            ),
+            "DEF_AIPos": [degrees(a) for a in state.axis_actual],
+            "DEF_ASPos": [degrees(a) for a in state.axis_setpoint],
         }
         parts = ['<Rob Type="KUKA">']
         for name, spec in self._plan:
             if isinstance(spec, str):
-                parts.append(f"<{name}>{_num(self.extra_values.get(spec, 0.0), d)}</{name}>")
+                parts.append(f"<{name}>{num(self.extra_values.get(spec, 0.0))}</{name}>")
                 continue
             attrs = []
             for attr, src in spec:
@@ -113,18 +122,34 @@ class RobWriter:
                 if tag == "DEF_Delay":
                     text = str(int(state.delay))
                 elif tag is not None:
-                    text = _num(sources[tag][idx], d) if tag in sources else _num(0.0, d)
+                    values = sources.get(tag)
+                    text = num(values[idx]) if values is not None else num(0.0)
                 else:
-                    text = _num(self.extra_values.get(src, 0.0), d)
+                    text = num(self.extra_values.get(src, 0.0))
                 attrs.append(f'{attr}="{text}"')
             parts.append(f"<{name} {' '.join(attrs)}/>")
         parts.append(f"<IPOC>{int(state.ipoc)}</IPOC></Rob>")
         return "".join(parts).encode("ascii")
 
 
-def _num(value: float, decimals: int) -> str:
-    text = f"{value:.{decimals}f}"
-    return "0." + "0" * decimals if text.lstrip("-").strip("0.") == "" else text
+def _formatter(decimals: int) -> Callable[[float], str]:
+    """``value`` with ``decimals`` places; a value that rounds to zero, negative or not, is
+    written "0.0000". One per precision: this runs 24 times a packet."""
+    fmt = _FORMATTERS.get(decimals)
+    if fmt is None:
+        pattern = f"%.{decimals}f"
+        rounds_to_zero = (pattern % 0.0, "-" + pattern % 0.0)
+        zero = "0." + "0" * decimals
+
+        def fmt(value: float) -> str:
+            text = pattern % value
+            return zero if text in rounds_to_zero else text
+
+        _FORMATTERS[decimals] = fmt
+    return fmt
+
+
+_FORMATTERS: dict[int, Callable[[float], str]] = {}
 
 
 class ReplyError(Exception):
