@@ -17,7 +17,15 @@ as ``rsi-controller demo`` runs it. Reported per run:
   two take turns in lockstep, so on an idle machine the wall time approaches their CPU sum plus
   the hand-over latencies; on a shared machine the wall time also holds other processes' turns,
   the CPU time does not;
-* the plant's own CPU time, from the emulator's summary.
+* the plant's own CPU time, from the emulator's summary;
+* the same CPU figures over the emulator's loop alone (``*_loop_cpu_us_per_cycle``: from its
+  first packet to its last, without either process's start-up or the recordings written at the
+  end): the emulator's from its summary, the controller's from this process's CPU clock sampled
+  every 5 ms, taken at the loop's start and end (CLOCK_MONOTONIC, shared by both processes).
+  The two take turns but also overlap (the emulator integrates the plant while the controller
+  computes), so ``two_core_bound_factor`` = emulated s / the larger of the two loop CPU times
+  is what an otherwise idle two-core machine could reach at most, and ``loop_cpu_bound_factor``
+  = emulated s / their sum what one core could.
 
 The figures of a shared machine are noisy; the load average is recorded with each run. To
 compare two trees, run the same script with each tree's Python (``/path/to/tree/.venv/bin/python
@@ -35,6 +43,7 @@ import resource
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -54,6 +63,42 @@ def _cpu(who: int) -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+class CpuSampler:
+    """This process's CPU time (all threads) against CLOCK_MONOTONIC, every ``period_s``."""
+
+    def __init__(self, period_s: float = 0.005) -> None:
+        self.period_s = period_s
+        self.samples: list[tuple[float, float]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> CpuSampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.samples.append((time.monotonic(), time.process_time()))
+            self._stop.wait(self.period_s)
+
+    def cpu_between(self, start: float, end: float) -> float:
+        """CPU seconds between two monotonic instants (interpolated between samples)."""
+        times, cpus = zip(*self.samples, strict=True)
+        return _interp(end, times, cpus) - _interp(start, times, cpus)
+
+
+def _interp(x: float, xs: tuple[float, ...], ys: tuple[float, ...]) -> float:
+    for i in range(1, len(xs)):
+        if xs[i] >= x:
+            w = (x - xs[i - 1]) / max(xs[i] - xs[i - 1], 1e-12)
+            return ys[i - 1] + w * (ys[i] - ys[i - 1])
+    return ys[-1]
+
+
 def one_run(mode: str, duration_s: float, out_dir: Path) -> dict[str, Any]:
     cell = cell_on_free_ports(load_cell(default_cell_path()), out_dir)
     if mode != cell.controller.mode:
@@ -63,11 +108,16 @@ def one_run(mode: str, duration_s: float, out_dir: Path) -> dict[str, Any]:
     )
     load = os.getloadavg()[0]
     self0, child0 = _cpu(resource.RUSAGE_SELF), _cpu(resource.RUSAGE_CHILDREN)
-    result = run_session(spec)
+    with CpuSampler() as sampler:
+        result = run_session(spec)
     cpu_controller = _cpu(resource.RUSAGE_SELF) - self0
     cpu_emulator = _cpu(resource.RUSAGE_CHILDREN) - child0
     emulated = float(result.emulator.get("duration_s", duration_s))
     emulator_wall = float(result.emulator.get("wall_s", result.wall_s))
+    cycles = max(1, int(result.emulator.get("cycles", 1)))
+    loop_start = float(result.emulator["loop_start_monotonic_s"])
+    loop_controller = sampler.cpu_between(loop_start, loop_start + emulator_wall)
+    loop_emulator = float(result.emulator["loop_cpu_s"])
     return {
         "mode": mode,
         "emulated_s": emulated,
@@ -80,12 +130,15 @@ def one_run(mode: str, duration_s: float, out_dir: Path) -> dict[str, Any]:
         "emulator_cpu_s": round(cpu_emulator, 3),
         "plant_cpu_s": round(float(result.emulator.get("plant_cpu_s", 0.0)), 3),
         "cpu_bound_factor": round(emulated / (cpu_controller + cpu_emulator), 2),
-        "controller_cpu_us_per_cycle": round(
-            1e6 * cpu_controller / max(1, int(result.emulator.get("cycles", 1))), 1
+        "controller_cpu_us_per_cycle": round(1e6 * cpu_controller / cycles, 1),
+        "emulator_cpu_us_per_cycle": round(1e6 * cpu_emulator / cycles, 1),
+        "controller_loop_cpu_us_per_cycle": round(1e6 * loop_controller / cycles, 1),
+        "emulator_loop_cpu_us_per_cycle": round(1e6 * loop_emulator / cycles, 1),
+        "plant_cpu_us_per_cycle": round(
+            1e6 * float(result.emulator.get("plant_cpu_s", 0.0)) / cycles, 1
         ),
-        "emulator_cpu_us_per_cycle": round(
-            1e6 * cpu_emulator / max(1, int(result.emulator.get("cycles", 1))), 1
-        ),
+        "loop_cpu_bound_factor": round(emulated / (loop_controller + loop_emulator), 2),
+        "two_core_bound_factor": round(emulated / max(loop_controller, loop_emulator), 2),
         "final_state": result.controller.get("state"),
         "loadavg_at_start": round(load, 2),
     }
@@ -107,15 +160,23 @@ def main() -> int:
                 print(
                     f"  {mode:<6s} {run['emulated_s']:5.1f} s emulated: realtime x"
                     f"{run['realtime_factor']:5.2f} (session x{run['session_realtime_factor']:5.2f}"
-                    f"), CPU controller {run['controller_cpu_us_per_cycle']:6.1f} us/cycle, "
-                    f"emulator {run['emulator_cpu_us_per_cycle']:6.1f} us/cycle (plant "
-                    f"{run['plant_cpu_s']:.2f} s), CPU-bound x{run['cpu_bound_factor']:5.2f}; "
-                    f"load {run['loadavg_at_start']:.2f}",
+                    f"); loop CPU per cycle: controller {run['controller_loop_cpu_us_per_cycle']:6.1f}"
+                    f" us, emulator {run['emulator_loop_cpu_us_per_cycle']:6.1f} us (plant "
+                    f"{run['plant_cpu_us_per_cycle']:5.1f} us); bound x"
+                    f"{run['two_core_bound_factor']:5.2f} on two cores, x"
+                    f"{run['loop_cpu_bound_factor']:5.2f} on one; load {run['loadavg_at_start']:.2f}",
                     flush=True,
                 )
     summary = {
         key: statistics.median(r[key] for r in runs)
-        for key in ("realtime_factor", "session_realtime_factor", "cpu_bound_factor")
+        for key in (
+            "realtime_factor",
+            "session_realtime_factor",
+            "cpu_bound_factor",
+            "two_core_bound_factor",
+            "controller_loop_cpu_us_per_cycle",
+            "emulator_loop_cpu_us_per_cycle",
+        )
     }
     result = {
         "command": " ".join([sys.executable, *sys.argv]),
@@ -135,8 +196,9 @@ def main() -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(
-        f"median realtime x{summary['realtime_factor']:.2f}, CPU-bound "
-        f"x{summary['cpu_bound_factor']:.2f}; saved {out}"
+        f"median realtime x{summary['realtime_factor']:.2f} (session "
+        f"x{summary['session_realtime_factor']:.2f}), two-core bound "
+        f"x{summary['two_core_bound_factor']:.2f}; saved {out}"
     )
     return 0
 
