@@ -18,14 +18,14 @@ as ``rsi-controller demo`` runs it. Reported per run:
   the hand-over latencies; on a shared machine the wall time also holds other processes' turns,
   the CPU time does not;
 * the plant's own CPU time, from the emulator's summary;
-* the same CPU figures over the emulator's loop alone (``*_loop_cpu_us_per_cycle``: from its
-  first packet to its last, without either process's start-up or the recordings written at the
-  end): the emulator's from its summary, the controller's from this process's CPU clock sampled
-  every 5 ms, taken at the loop's start and end (CLOCK_MONOTONIC, shared by both processes).
+* the same CPU figures over the loop alone (``*_loop_cpu_us_per_cycle``: from the first packet
+  to the last, without either process's start-up or the recordings written at the end), from a
+  thread that samples both processes' CPU clocks and the service's packet count every 5 ms.
   The two take turns but also overlap (the emulator integrates the plant while the controller
-  computes), so ``two_core_bound_factor`` = emulated s / the larger of the two loop CPU times
-  is what an otherwise idle two-core machine could reach at most, and ``loop_cpu_bound_factor``
-  = emulated s / their sum what one core could.
+  computes), so ``two_core_bound_factor`` = emulated time / the larger of the two loop CPU times
+  is what an otherwise idle two-core machine could reach at most, ``loop_cpu_bound_factor`` =
+  emulated time / their sum what one core could; ``plant_cpu_us_per_cycle`` is the plant's
+  share of the emulator's (its thread's CPU clock in a tree that times it so, else wall).
 
 The figures of a shared machine are noisy; the load average is recorded with each run. To
 compare two trees, run the same script with each tree's Python (``/path/to/tree/.venv/bin/python
@@ -36,7 +36,9 @@ that runs it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import math
 import os
 import platform
 import resource
@@ -51,10 +53,12 @@ from typing import Any
 REPO = Path(__file__).resolve().parent.parent
 
 import rsi_controller  # noqa: E402
-from rsi_controller.config import default_cell_path, load_cell  # noqa: E402
+from rsi_controller.config import CellConfig, default_cell_path, load_cell  # noqa: E402
 from rsi_controller.experiments.demo import DEMO_SCENARIO  # noqa: E402
 from rsi_controller.experiments.lab import with_controller  # noqa: E402
 from rsi_controller.experiments.ports import cell_on_free_ports  # noqa: E402
+from rsi_controller.service.core import ServiceCore  # noqa: E402
+from rsi_controller.service.recorder import Recorder  # noqa: E402
 from rsi_controller.service.session import RunSpec, run_session  # noqa: E402
 
 
@@ -63,16 +67,28 @@ def _cpu(who: int) -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-class CpuSampler:
-    """This process's CPU time (all threads) against CLOCK_MONOTONIC, every ``period_s``."""
+class LoopSampler:
+    """Every ``period_s``: CLOCK_MONOTONIC, this process's CPU time (all threads), the emulator
+    child's (from /proc, clock ticks) and the master packets the service has taken so far.
+
+    The loop is the span from the first packet to the last (the count no longer rising): its
+    CPU figures leave out both processes' start-up and the recordings written at the end.
+    Only the service's own counter is read, so the same script measures an older tree too.
+    """
 
     def __init__(self, period_s: float = 0.005) -> None:
         self.period_s = period_s
-        self.samples: list[tuple[float, float]] = []
+        self.core: ServiceCore | None = None
+        self.samples: list[tuple[float, float, float, int]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
+        self._tick = os.sysconf("SC_CLK_TCK")
 
-    def __enter__(self) -> CpuSampler:
+    def core_factory(self, cell: CellConfig, recorder: Recorder) -> ServiceCore:
+        self.core = ServiceCore(cell, recorder=recorder)
+        return self.core
+
+    def __enter__(self) -> LoopSampler:
         self._thread.start()
         return self
 
@@ -80,23 +96,38 @@ class CpuSampler:
         self._stop.set()
         self._thread.join()
 
+    def _child_cpu(self) -> float:
+        for task in os.listdir("/proc/self/task"):
+            with open(f"/proc/self/task/{task}/children") as f:
+                for pid in f.read().split():
+                    try:
+                        with open(f"/proc/{pid}/stat") as stat:
+                            fields = stat.read().rsplit(")", 1)[1].split()
+                    except OSError:
+                        continue
+                    return (int(fields[11]) + int(fields[12])) / self._tick
+        return math.nan
+
     def _run(self) -> None:
         while not self._stop.is_set():
-            self.samples.append((time.monotonic(), time.process_time()))
+            core = self.core
+            packets = core.channels[core.cell.master.name].monitor.packets if core else 0
+            self.samples.append((time.monotonic(), time.process_time(), self._child_cpu(), packets))
             self._stop.wait(self.period_s)
 
-    def cpu_between(self, start: float, end: float) -> float:
-        """CPU seconds between two monotonic instants (interpolated between samples)."""
-        times, cpus = zip(*self.samples, strict=True)
-        return _interp(end, times, cpus) - _interp(start, times, cpus)
-
-
-def _interp(x: float, xs: tuple[float, ...], ys: tuple[float, ...]) -> float:
-    for i in range(1, len(xs)):
-        if xs[i] >= x:
-            w = (x - xs[i - 1]) / max(xs[i] - xs[i - 1], 1e-12)
-            return ys[i - 1] + w * (ys[i] - ys[i - 1])
-    return ys[-1]
+    def loop(self) -> dict[str, float]:
+        """The loop's wall and each process's CPU over it, and the cycles it holds."""
+        started = [s for s in self.samples if s[3] > 0 and math.isfinite(s[2])]
+        if len(started) < 2:
+            return {}
+        first = started[0]
+        last = next(s for s in started if s[3] == started[-1][3])
+        return {
+            "wall_s": last[0] - first[0],
+            "controller_cpu_s": last[1] - first[1],
+            "emulator_cpu_s": last[2] - first[2],
+            "cycles": last[3] - first[3],
+        }
 
 
 def one_run(mode: str, duration_s: float, out_dir: Path) -> dict[str, Any]:
@@ -107,17 +138,21 @@ def one_run(mode: str, duration_s: float, out_dir: Path) -> dict[str, Any]:
         name=mode, cell=cell, out_dir=out_dir, duration_s=duration_s, scenario=DEMO_SCENARIO
     )
     load = os.getloadavg()[0]
+    sampler = LoopSampler()
+    spec = dataclasses.replace(spec, core_factory=sampler.core_factory)
     self0, child0 = _cpu(resource.RUSAGE_SELF), _cpu(resource.RUSAGE_CHILDREN)
-    with CpuSampler() as sampler:
+    with sampler:
         result = run_session(spec)
     cpu_controller = _cpu(resource.RUSAGE_SELF) - self0
     cpu_emulator = _cpu(resource.RUSAGE_CHILDREN) - child0
     emulated = float(result.emulator.get("duration_s", duration_s))
     emulator_wall = float(result.emulator.get("wall_s", result.wall_s))
     cycles = max(1, int(result.emulator.get("cycles", 1)))
-    loop_start = float(result.emulator["loop_start_monotonic_s"])
-    loop_controller = sampler.cpu_between(loop_start, loop_start + emulator_wall)
-    loop_emulator = float(result.emulator["loop_cpu_s"])
+    loop = sampler.loop()
+    per_cycle = 1e6 / max(1, loop["cycles"])
+    loop_controller = loop["controller_cpu_s"] * per_cycle
+    loop_emulator = loop["emulator_cpu_s"] * per_cycle
+    cycle_s = emulated / cycles
     return {
         "mode": mode,
         "emulated_s": emulated,
@@ -132,13 +167,15 @@ def one_run(mode: str, duration_s: float, out_dir: Path) -> dict[str, Any]:
         "cpu_bound_factor": round(emulated / (cpu_controller + cpu_emulator), 2),
         "controller_cpu_us_per_cycle": round(1e6 * cpu_controller / cycles, 1),
         "emulator_cpu_us_per_cycle": round(1e6 * cpu_emulator / cycles, 1),
-        "controller_loop_cpu_us_per_cycle": round(1e6 * loop_controller / cycles, 1),
-        "emulator_loop_cpu_us_per_cycle": round(1e6 * loop_emulator / cycles, 1),
+        "loop_cycles": loop["cycles"],
+        "loop_wall_us_per_cycle": round(loop["wall_s"] * per_cycle, 1),
+        "controller_loop_cpu_us_per_cycle": round(loop_controller, 1),
+        "emulator_loop_cpu_us_per_cycle": round(loop_emulator, 1),
         "plant_cpu_us_per_cycle": round(
             1e6 * float(result.emulator.get("plant_cpu_s", 0.0)) / cycles, 1
         ),
-        "loop_cpu_bound_factor": round(emulated / (loop_controller + loop_emulator), 2),
-        "two_core_bound_factor": round(emulated / max(loop_controller, loop_emulator), 2),
+        "loop_cpu_bound_factor": round(1e6 * cycle_s / (loop_controller + loop_emulator), 2),
+        "two_core_bound_factor": round(1e6 * cycle_s / max(loop_controller, loop_emulator), 2),
         "final_state": result.controller.get("state"),
         "loadavg_at_start": round(load, 2),
     }

@@ -73,11 +73,6 @@ class Summary:
     platform: dict[str, float]
     faults: dict[str, int]
     record: str | None = None
-    # The loop's CPU time (the thread that runs it) and its start on CLOCK_MONOTONIC
-    # (time.monotonic, comparable across processes): what a benchmark needs to take the
-    # start-up and the recording out of a run's figures.
-    loop_cpu_s: float = 0.0
-    loop_start_monotonic_s: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -93,8 +88,6 @@ class Summary:
             "platform": self.platform,
             "faults": self.faults,
             "record": self.record,
-            "loop_cpu_s": self.loop_cpu_s,
-            "loop_start_monotonic_s": self.loop_start_monotonic_s,
         }
 
     def to_json(self) -> str:
@@ -318,7 +311,6 @@ class Emulator:
             gc.disable()
             old_policy = self._raise_priority()
         wall0 = time.perf_counter()
-        cpu0, monotonic0 = time.thread_time(), time.monotonic()
         self._t0 = wall0
         self._t0_ns = int(wall0 * 1e9)
         self._clock_offset_ns = time.time_ns() - time.perf_counter_ns()
@@ -345,8 +337,6 @@ class Emulator:
             cam_sock.close()
         wall = time.perf_counter() - wall0
         summary = self._summary(cycles, wall)
-        summary.loop_cpu_s = time.thread_time() - cpu0
-        summary.loop_start_monotonic_s = monotonic0
         if self.record_path is not None:
             self._save_record()
             summary.record = str(self.record_path)
