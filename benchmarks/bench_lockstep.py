@@ -98,14 +98,15 @@ class LoopSampler:
 
     def _child_cpu(self) -> float:
         for task in os.listdir("/proc/self/task"):
-            with open(f"/proc/self/task/{task}/children") as f:
-                for pid in f.read().split():
-                    try:
-                        with open(f"/proc/{pid}/stat") as stat:
-                            fields = stat.read().rsplit(")", 1)[1].split()
-                    except OSError:
-                        continue
+            try:  # a thread (and its entry) can end between the listing and the read
+                with open(f"/proc/self/task/{task}/children") as f:
+                    pids = f.read().split()
+                for pid in pids:
+                    with open(f"/proc/{pid}/stat") as stat:
+                        fields = stat.read().rsplit(")", 1)[1].split()
                     return (int(fields[11]) + int(fields[12])) / self._tick
+            except OSError:
+                continue
         return math.nan
 
     def _run(self) -> None:
