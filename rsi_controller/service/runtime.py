@@ -220,6 +220,10 @@ class Service:
 
     def _on_krc_readable(self, name: str) -> list[str]:
         """Answer the packets waiting on ``name`` and the other links; the links answered."""
+        if not self._anything_queued():
+            # Both KRCs send at about the same instant: the first reader answers both links,
+            # and the loop still calls the other link's reader (as does the periodic check).
+            return []
         # A tracking frame that came before this packet is taken first: the command uses the
         # newest pose, whatever order the loop reports the sockets in (one empty recv when
         # there is none). The slave's next command is not computed again here, with packets
@@ -255,6 +259,13 @@ class Service:
         if answered:
             self._arm_poll_window()
         return answered
+
+    def _anything_queued(self) -> bool:
+        """Whether any KRC or camera socket has a datagram (or an error) to read: one select
+        instead of the empty reads of every socket a reader's pass would make."""
+        assert self.camera_sock is not None
+        readable, _, _ = select.select([*self.socks.values(), self.camera_sock], [], [], 0)
+        return bool(readable)
 
     def _arm_poll_window(self) -> None:
         """Start the next poll window ``lead`` before the next packet is due (none: off)."""
