@@ -2,7 +2,7 @@
 
 Run from the repository root:
 
-    python3 benchmarks/bench_lockstep.py [--duration 40] [--repeats 1]
+    python3 benchmarks/bench_lockstep.py [--duration 40] [--repeats 1] [--baseline PYTHON]
                                          [--out benchmarks/results/lockstep.json]
 
 Each run is the demo's (the default cell and the demo scenario, controller mode ``none`` and
@@ -27,6 +27,10 @@ as ``rsi-controller demo`` runs it. Reported per run:
   emulated time / their sum what one core could; ``plant_cpu_us_per_cycle`` is the plant's
   share of the emulator's (its thread's CPU clock in a tree that times it so, else wall).
 
+``--baseline PYTHON`` alternates every repeat with the same runs under another tree's Python
+(the before of a before/after, from one run of this script): its runs are saved beside this
+tree's, and per mode both get the median and the best of the repeats.
+
 The figures of a shared machine are noisy; the load average is recorded with each run. To
 compare two trees, run the same script with each tree's Python (``/path/to/tree/.venv/bin/python
 benchmarks/bench_lockstep.py``): the script imports the ``rsi_controller`` of the interpreter
@@ -43,6 +47,7 @@ import os
 import platform
 import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -182,41 +187,75 @@ def one_run(mode: str, duration_s: float, out_dir: Path) -> dict[str, Any]:
     }
 
 
+_SUMMARY_KEYS = (
+    "realtime_factor",
+    "session_realtime_factor",
+    "cpu_bound_factor",
+    "two_core_bound_factor",
+    "controller_loop_cpu_us_per_cycle",
+    "emulator_loop_cpu_us_per_cycle",
+)
+
+
+def _line(run: dict[str, Any], tree: str) -> str:
+    return (
+        f"  {tree}{run['mode']:<6s} {run['emulated_s']:5.1f} s emulated: realtime x"
+        f"{run['realtime_factor']:5.2f} (session x{run['session_realtime_factor']:5.2f}"
+        f"); loop CPU per cycle: controller {run['controller_loop_cpu_us_per_cycle']:6.1f}"
+        f" us, emulator {run['emulator_loop_cpu_us_per_cycle']:6.1f} us (plant "
+        f"{run['plant_cpu_us_per_cycle']:5.1f} us); bound x"
+        f"{run['two_core_bound_factor']:5.2f} on two cores, x"
+        f"{run['loop_cpu_bound_factor']:5.2f} on one; load {run['loadavg_at_start']:.2f}"
+    )
+
+
+def _per_mode(runs: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
+    """Per mode and figure: the median and the best run (the least disturbed on a shared
+    machine: other processes only ever add to a run's CPU and wall time)."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for mode in dict.fromkeys(r["mode"] for r in runs):
+        mine = [r for r in runs if r["mode"] == mode]
+        out[mode] = {}
+        for key in _SUMMARY_KEYS:
+            values = [r[key] for r in mine]
+            best = max(values) if key.endswith("factor") else min(values)
+            out[mode][key] = {"median": statistics.median(values), "best": best}
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=40.0, help="emulated s per run")
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--modes", default="none,ff+fb")
+    parser.add_argument(
+        "--baseline",
+        metavar="PYTHON",
+        help="another tree's Python: each repeat runs the same modes with it too, alternating "
+        "(this script under that interpreter measures that tree), the before of a before/after",
+    )
     parser.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "lockstep.json"))
     args = parser.parse_args()
     runs: list[dict[str, Any]] = []
+    baseline: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="bench-lockstep-") as tmp:
         for r in range(args.repeats):
             for mode in args.modes.split(","):
                 run = one_run(mode, args.duration, Path(tmp) / f"{mode}-{r}")
                 runs.append(run)
-                print(
-                    f"  {mode:<6s} {run['emulated_s']:5.1f} s emulated: realtime x"
-                    f"{run['realtime_factor']:5.2f} (session x{run['session_realtime_factor']:5.2f}"
-                    f"); loop CPU per cycle: controller {run['controller_loop_cpu_us_per_cycle']:6.1f}"
-                    f" us, emulator {run['emulator_loop_cpu_us_per_cycle']:6.1f} us (plant "
-                    f"{run['plant_cpu_us_per_cycle']:5.1f} us); bound x"
-                    f"{run['two_core_bound_factor']:5.2f} on two cores, x"
-                    f"{run['loop_cpu_bound_factor']:5.2f} on one; load {run['loadavg_at_start']:.2f}",
-                    flush=True,
-                )
-    summary = {
-        key: statistics.median(r[key] for r in runs)
-        for key in (
-            "realtime_factor",
-            "session_realtime_factor",
-            "cpu_bound_factor",
-            "two_core_bound_factor",
-            "controller_loop_cpu_us_per_cycle",
-            "emulator_loop_cpu_us_per_cycle",
-        )
-    }
-    result = {
+                print(_line(run, "this     " if args.baseline else ""), flush=True)
+            if args.baseline:
+                other = Path(tmp) / f"baseline-{r}.json"
+                command = [args.baseline, __file__, "--duration", str(args.duration)]
+                command += ["--modes", args.modes, "--out", str(other)]
+                subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
+                measured = json.loads(other.read_text())
+                baseline_tree = measured["tree"]
+                for run in measured["runs"]:
+                    baseline.append(run)
+                    print(_line(run, "baseline "), flush=True)
+    summary = {key: statistics.median(r[key] for r in runs) for key in _SUMMARY_KEYS}
+    result: dict[str, Any] = {
         "command": " ".join([sys.executable, *sys.argv]),
         "tree": str(Path(rsi_controller.__file__).resolve().parent.parent),
         "when_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -229,15 +268,30 @@ def main() -> int:
         },
         "runs": runs,
         "median": summary,
+        "per_mode": _per_mode(runs),
     }
+    if baseline:
+        result["baseline"] = {
+            "tree": baseline_tree,
+            "runs": baseline,
+            "per_mode": _per_mode(baseline),
+        }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
-    print(
-        f"median realtime x{summary['realtime_factor']:.2f} (session "
-        f"x{summary['session_realtime_factor']:.2f}), two-core bound "
-        f"x{summary['two_core_bound_factor']:.2f}; saved {out}"
-    )
+    for label, per_mode in [("this", result["per_mode"])] + (
+        [("baseline", result["baseline"]["per_mode"])] if baseline else []
+    ):
+        for mode, figures in per_mode.items():
+            print(
+                f"{label:8s} {mode:<6s} realtime x{figures['realtime_factor']['median']:.2f} "
+                f"(best x{figures['realtime_factor']['best']:.2f}); loop CPU per cycle "
+                f"controller {figures['controller_loop_cpu_us_per_cycle']['median']:.0f} us "
+                f"(best {figures['controller_loop_cpu_us_per_cycle']['best']:.0f}), emulator "
+                f"{figures['emulator_loop_cpu_us_per_cycle']['median']:.0f} us "
+                f"(best {figures['emulator_loop_cpu_us_per_cycle']['best']:.0f})"
+            )
+    print(f"saved {out}")
     return 0
 
 
