@@ -1,4 +1,4 @@
-"""The plant's integration error on a recorded run's arm motion: RK4 at 2 and 4 ms against 1 ms.
+"""The plant's integration error on a recorded run's arm motion: RK4 at 2, 4 and 6 ms against 1 ms.
 
 Run from the repository root, on the truth recording of a demo run:
 
@@ -35,7 +35,9 @@ from rsi_controller.experiments.demo import DEMO_SCENARIO  # noqa: E402
 from rsi_emulator.plant import ModelError, Plant, PlantOptions, true_model  # noqa: E402
 from rsi_emulator.scenario import load_scenario  # noqa: E402
 
-STEPS_S = (0.001, 0.002, 0.004)
+#: 6 ms: what two plant steps per 12 ms cycle instead of three would change (the scenario's
+#: ``plant_substep_s``); the default stays 4 ms.
+STEPS_S = (0.001, 0.002, 0.004, 0.006)
 
 
 def integrate(
