@@ -171,6 +171,9 @@ class PreviewConfig:
     commit_s: float = 0.25  # and keeps this much of its plan
     box_fraction: float = 0.85  # of the slave's velocity/acceleration boxes; the rest: feedback
     tolerance_deg: float = 3.0  # slave farther than this from the planned pose: plan stale
+    # Re-plan one horizon from the slave's measured state every commit_s (in a process of its
+    # own, service/replan.py) instead of planning the whole task once from the start pose.
+    replan: bool = False
 
 
 @dataclass(frozen=True)

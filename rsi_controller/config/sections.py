@@ -398,6 +398,7 @@ def _preview(top: _Section) -> PreviewConfig:
         commit_s=sec.get("commit_s", _float(0.012, 10.0), 0.25),
         box_fraction=sec.get("box_fraction", _float(0.1, 1.0), 0.85),
         tolerance_deg=sec.get("tolerance_deg", _float(0.0, 45.0, lo_open=True), 3.0),
+        replan=sec.get("replan", _bool, False),
     )
     sec.done()
     if preview.commit_s > preview.horizon_s:

@@ -51,7 +51,15 @@ from rsi_controller.control.limits import (
     velocity_bounds,
 )
 from rsi_controller.control.observer import SwayObserver, sway_inertia_stiffness
-from rsi_controller.control.preview import PreviewTracker, around_plan, preview_tracker
+from rsi_controller.control.preview import (
+    PreviewPlan,
+    PreviewTracker,
+    ReplanRequest,
+    around_plan,
+    preview_settings,
+    preview_tracker,
+    replan_request,
+)
 from rsi_controller.control.rest import MasterRest, NoiseFloorGain
 from rsi_controller.control.task import MasterTask
 from rsi_controller.dynamics import CONSTRAINED_ROWS, CellModel, DynamicsError
@@ -403,6 +411,25 @@ class Compensator:
         then is it known ahead).  Takes seconds: call it before any link is up."""
         if self.cell.preview.enabled and streamed and self.uses_ff:
             self.preview = preview_tracker(self.cell, task, self.model)
+
+    def install_plan(self, plan: PreviewPlan) -> None:
+        """Track a re-plan of the preview from now on (the service's planner made it)."""
+        if self.preview is not None:
+            self._changed()
+            self.preview.install(plan)
+
+    def replan_request(
+        self, t0_s: float, q_slave: FloatArray, qd_slave: FloatArray
+    ) -> ReplanRequest | None:
+        """What a re-plan of the preview starts from at task time ``t0_s``: the slave's state,
+        the feedback's momentum target and the plan in use. None without a re-planning
+        preview."""
+        pv = self.preview
+        if pv is None or not pv.replanning:
+            return None
+        settings = preview_settings(self.cell)
+        target = self.feedback.target if self.uses_fb else self._zero3
+        return replan_request(pv.plan, t0_s, q_slave, qd_slave, target, settings)
 
     def _track_plan(
         self,

@@ -88,6 +88,11 @@ class PassivityFeedback:
         self._held_span_s = 0.0
         self._held_for_s = 0.0
 
+    @property
+    def target(self) -> FloatArray:
+        """The last step's momentum target ``scale * p_fb`` (a copy)."""
+        return self._output.copy()
+
     def reset(self) -> None:
         self.momentum[:] = 0.0
         self._output[:] = 0.0

@@ -26,6 +26,16 @@ the momentum the plan meant to leave unmet, so the compensator's per-cycle QP so
 deviation (feedback, model difference) around the plan.  A plan is *stale* when the slave has
 left the planned pose by more than ``tolerance_rad`` or the task time is outside the plan; the
 compensator then falls back to the plain per-cycle QP.  Pure: no clock, no files.
+
+A plan made once from the start pose goes stale as soon as the feedback moves the slave off it.
+:func:`replan_preview` plans one window again from the slave's state (pose, rate, the
+feedback's momentum target held over the horizon) every ``commit_s``; the service runs it off
+the reply path (``service/replan.py``) and the per-cycle QP tracks the newest plan.  A re-plan is
+a nominal path, not a licence to leave momentum unmet: the per-cycle QP meets its whole target
+around the plan's rates (``spreads_unmet`` False), because the feedback's part of that target
+has moved on since the plan was made.  What the plan brings is where the slave's rates and pose
+go over the next second (starting early, keeping clear of the position limits), so that the
+per-cycle QP saturates less.
 """
 
 from __future__ import annotations
@@ -48,6 +58,8 @@ from rsi_controller.dynamics import CONSTRAINED_ROWS, CellModel
 FloatArray = NDArray[np.float64]
 
 _ROWS = list(CONSTRAINED_ROWS)
+_NO_UNMET = np.zeros(3)
+_NO_UNMET.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -75,10 +87,17 @@ class PreviewPlan:
     windows: int
     failed_windows: int  # windows the solver did not solve (their cycles are not planned)
     valid: NDArray[np.bool_]  # (K,) cycles with a usable plan
+    # Whether the per-cycle QP leaves the plan's unmet momentum unmet (the whole-task plan,
+    # which spreads it), or meets its whole target around the plan's rates (a re-plan).
+    spreads_unmet: bool = True
 
     @property
     def cycles(self) -> int:
         return int(self.qd.shape[0])
+
+    def index(self, t_s: float) -> int:
+        """The plan's cycle for task time ``t_s`` (may be outside ``0..cycles-1``)."""
+        return round((t_s - self.t0_s) / self.dt)
 
 
 def plan_preview(
@@ -117,7 +136,6 @@ def plan_preview(
     qd_prev = np.zeros(6)
     drift = np.zeros(3)
     windows = failed = 0
-    q_full = model.neutral_q(np.zeros(6), np.zeros(6))
     v_max = cfg.box_fraction * np.minimum(limits.velocity, limits.increment_cap / dt)[rows_b]
     a_step = cfg.box_fraction * limits.acceleration[rows_b] * step
     lo = limits.lower[rows_b] + cfg.position_margin_rad
@@ -125,17 +143,8 @@ def plan_preview(
     w = np.array([1.0, 1.0, cfg.rotation_weight])
     while k0 < nodes:
         hh = min(h_steps, nodes - k0)
-        blocks_b = np.zeros((hh, 3, n))
-        targets = np.zeros((hh, 3))
-        inertia = np.zeros((hh, n, n))
-        for i in range(hh):
-            q_m, qd_m, _ = task.sample((k0 + i) * step)
-            q_full[7:13] = q_m
-            q_full[13:19] = nominal[k0 + i]
-            b = model.momentum_blocks(q_full)
-            blocks_b[i] = b.M_pr2[_ROWS] @ s_mat
-            targets[i] = -(b.M_pr1[_ROWS] @ qd_m)
-            inertia[i] = s_mat.T @ b.M_r2 @ s_mat
+        times = (k0 + np.arange(hh, dtype=float)) * step
+        blocks_b, targets, inertia = _window_rows(model, task, s_mat, times, nominal[k0 : k0 + hh])
         window = _Window(blocks_b, targets, inertia, s_b, step, v_max, a_step, lo, hi, w, cfg)
         z = window.solve(q_node[k0][rows_b], qd_prev[rows_b], drift)
         windows += 1
@@ -179,6 +188,146 @@ def plan_preview(
     )
 
 
+def _window_rows(
+    model: CellModel,
+    task: MasterTask,
+    s_mat: FloatArray,
+    times: FloatArray,
+    poses: FloatArray,
+    feedback: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Per step of a window: the constrained rows in the variant's rates, the momentum target
+    (the master's at its task sample, plus the feedback's momentum when given, per step) and
+    the slave's inertia in the variant's rates, at the slave's pose ``poses[i]``."""
+    hh, n = len(times), s_mat.shape[1]
+    blocks_b = np.zeros((hh, 3, n))
+    targets = np.zeros((hh, 3))
+    inertia = np.zeros((hh, n, n))
+    q_full = model.neutral_q(np.zeros(6), np.zeros(6))
+    for i, t in enumerate(times):
+        q_m, qd_m, _ = task.sample(float(t))
+        q_full[7:13] = q_m
+        q_full[13:19] = poses[i]
+        b = model.momentum_blocks(q_full)
+        blocks_b[i] = b.M_pr2[_ROWS] @ s_mat
+        targets[i] = -(b.M_pr1[_ROWS] @ qd_m)
+        inertia[i] = s_mat.T @ b.M_r2 @ s_mat
+    if feedback is not None:
+        targets += feedback
+    return blocks_b, targets, inertia
+
+
+@dataclass(frozen=True)
+class ReplanRequest:
+    """What a re-plan starts from: the slave's state at the cycle of task time ``t0_s``."""
+
+    t0_s: float
+    q: FloatArray  # (6,) the slave's commanded pose at the start of that cycle
+    qd: FloatArray  # (6,) its rate in the cycle before (the acceleration box counts from it)
+    feedback: FloatArray  # (3,) the feedback's momentum target then
+    guide: FloatArray | None = None  # (H, 6) poses to linearise about, per planning step
+
+
+def replan_request(
+    plan: PreviewPlan | None,
+    t0_s: float,
+    q: FloatArray,
+    qd: FloatArray,
+    feedback: FloatArray,
+    settings: PreviewSettings,
+) -> ReplanRequest:
+    """A re-plan from the slave's state now; the plan in use, where it covers ``t0_s``, gives
+    the path ahead to linearise about (moved to start where the slave is)."""
+    q = np.array(q, float)
+    guide = None
+    k = plan.index(t0_s) if plan is not None else -1
+    if plan is not None and 0 <= k < plan.cycles:
+        pc = settings.plan_cycles
+        steps = max(2, round(settings.horizon_s / (pc * plan.dt)))
+        at = np.minimum(k + pc * np.arange(1, steps + 1) - 1, plan.cycles)
+        guide = plan.q[at] + (q - plan.q[k])
+    return ReplanRequest(t0_s, q, np.array(qd, float), np.array(feedback, float), guide)
+
+
+def replan_preview(
+    model: CellModel,
+    task: MasterTask,
+    limits: LimitArrays,
+    variant: Variant,
+    request: ReplanRequest,
+    dt: float,
+    settings: PreviewSettings | None = None,
+    feedback_leak_per_s: float = 0.0,
+) -> PreviewPlan | None:
+    """One window of ``horizon_s`` from the slave's state in ``request`` (module doc), all of it
+    kept: the next re-plan replaces it long before its end.  None when the solver fails.
+
+    Step ``i`` of the window ends at cycle ``(i + 1) * plan_cycles``: the rate moves linearly
+    from the request's rate to ``z_0``, then between the steps, so every cycle's change stays
+    inside the acceleration box.  The feedback's momentum target is held over the horizon,
+    decaying with its leak, as the feedback itself would hold it without new camera frames.
+    """
+    cfg = settings or PreviewSettings()
+    s_mat = selection_matrix(variant)
+    rows_b = np.flatnonzero(np.any(s_mat != 0.0, axis=1))
+    pc = cfg.plan_cycles
+    step = pc * dt
+    hh = max(2, round(cfg.horizon_s / step))
+    # The rate in the variant's coupling (a joint-by-joint clip of the last command may have
+    # left it): the plan's rates are all of that form, and a start outside it is infeasible.
+    q0, qd0 = request.q, s_mat @ np.linalg.lstsq(s_mat, request.qd, rcond=None)[0]
+    ends = request.t0_s + step * np.arange(1, hh + 1) - dt
+    poses = request.guide if request.guide is not None else np.tile(q0, (hh, 1))
+    fb = np.exp(-feedback_leak_per_s * (ends - request.t0_s))[:, None] * request.feedback
+    blocks_b, targets, inertia = _window_rows(model, task, s_mat, ends, poses[:hh], fb)
+    v_max = cfg.box_fraction * np.minimum(limits.velocity, limits.increment_cap / dt)[rows_b]
+    a_step = cfg.box_fraction * limits.acceleration[rows_b] * step
+    # A slave moving towards a limit inside the margin may use its braking distance, never
+    # more than the limit itself (if it cannot stop there, no plan: the per-cycle QP brakes).
+    qd0_b, a_b = qd0[rows_b], a_step / step
+    braking = qd0_b**2 / (2.0 * a_b) + 2.0 * step * np.abs(qd0_b)
+    lo_soft = limits.lower[rows_b] + cfg.position_margin_rad
+    hi_soft = limits.upper[rows_b] - cfg.position_margin_rad
+    # Between two steps the pose may pass the steps' ends by a_step * step / 8 (a rate that
+    # turns within the step): the limit itself is kept that far.
+    lo_hard = limits.lower[rows_b] + a_step * step / 8.0
+    hi_hard = limits.upper[rows_b] - a_step * step / 8.0
+    lo = np.maximum(np.minimum(lo_soft, q0[rows_b] - braking * (qd0_b < 0)), lo_hard)
+    hi = np.minimum(np.maximum(hi_soft, q0[rows_b] + braking * (qd0_b > 0)), hi_hard)
+    w = np.array([1.0, 1.0, cfg.rotation_weight])
+    # The request's rate may lie outside the plan's share of the velocity box (the feedback
+    # took the rest): the first steps bring it back inside, as fast as the acceleration box
+    # allows, instead of making the window infeasible.
+    back = np.abs(qd0[rows_b]) - a_step * np.arange(1, hh + 1)[:, None]
+    v_max = np.maximum(v_max, back)
+    # The slave's rate ramps linearly over each step (below): its displacement there.
+    carry = (pc - 1) / (2 * pc)
+    window = _Window(
+        blocks_b, targets, inertia, s_mat[rows_b], step, v_max, a_step, lo, hi, w, cfg, carry
+    )
+    z = window.solve(q0[rows_b], qd0[rows_b], np.zeros(3))
+    if z is None:
+        return None
+    nodes = np.vstack([qd0, z @ s_mat.T])  # (hh+1, 6): the rate at the end of each step
+    unmet_nodes = targets - np.einsum("kij,kj->ki", blocks_b, z)
+    cycles = hh * pc
+    seg, within = np.divmod(np.arange(cycles), pc)
+    frac = ((within + 1) / pc)[:, None]
+    qd = nodes[seg] + frac * (nodes[seg + 1] - nodes[seg])
+    unmet = unmet_nodes[seg]
+    return PreviewPlan(
+        t0_s=request.t0_s,
+        dt=dt,
+        q=np.vstack([q0, q0 + dt * np.cumsum(qd, axis=0)]),
+        qd=qd,
+        unmet=unmet,
+        windows=1,
+        failed_windows=0,
+        valid=np.ones(cycles, dtype=bool),
+        spreads_unmet=False,
+    )
+
+
 class _Window:
     """One window's QP (module doc), built for Clarabel in sparse form.
 
@@ -194,14 +343,18 @@ class _Window:
         inertia: FloatArray,
         s_b: FloatArray,
         step: float,
-        v_max: FloatArray,
+        v_max: FloatArray,  # (nb,) or per step (hh, nb)
         a_step: FloatArray,
         lo: FloatArray,
         hi: FloatArray,
         w: FloatArray,
         cfg: PreviewSettings,
+        carry: float = 0.0,
     ) -> None:
         self.hh, _, self.n = blocks_b.shape
+        # A step's displacement is dt (carry z_{k-1} + (1 - carry) z_k): 0 when the rate is
+        # z_k all through step k, more when the slave's rate ramps there from z_{k-1}.
+        self.carry = carry
         self.nb = s_b.shape[0]
         self.targets = targets
         self.blocks_b, self.inertia, self.s_b = blocks_b, inertia, s_b
@@ -223,6 +376,9 @@ class _Window:
         p_c = sparse.kron(eye_h, sparse.diags(2.0 * cfg.drift_weight * self.w))
         p = sparse.block_diag([p_z, p_s, p_c, sparse.csc_matrix((npos, npos))], format="csc")
         sel = sparse.kron(eye_h, sparse.csc_matrix(self.s_b), format="csc")  # (npos, nz)
+        travel = (1.0 - self.carry) * sel + self.carry * (
+            sparse.kron(shift, sparse.identity(nb)) @ sel
+        )
         diff3 = sparse.kron(eye_h - shift, sparse.identity(3))
         diffb = sparse.kron(eye_h - shift, sparse.identity(nb))
         o = sparse.csc_matrix
@@ -238,13 +394,13 @@ class _Window:
                     ]
                 ),
                 sparse.hstack([o((ns, nz)), -dt * sparse.identity(ns), diff3, o((ns, npos))]),
-                sparse.hstack([-dt * sel, o((npos, 2 * ns)), diffb]),
+                sparse.hstack([-dt * travel, o((npos, 2 * ns)), diffb]),
             ]
         )
         b_c = np.zeros(ns)
         b_c[:3] = drift0
         b_p = np.zeros(npos)
-        b_p[:nb] = q0_b
+        b_p[:nb] = q0_b + dt * self.carry * qd_prev_b
         # Inequalities G x <= h: velocity, acceleration (against the previous rate), position.
         acc = diffb @ sel
         pos = sparse.hstack([o((npos, nz + 2 * ns)), sparse.identity(npos)])
@@ -259,7 +415,7 @@ class _Window:
                 -pos,
             ]
         )
-        vmax = np.tile(self.v_max, hh)
+        vmax = self.v_max.ravel() if self.v_max.ndim == 2 else np.tile(self.v_max, hh)
         acc_hi = np.tile(self.a_step, hh)
         acc_lo = acc_hi.copy()
         acc_hi[:nb] += qd_prev_b
@@ -289,15 +445,24 @@ class _Window:
 class PreviewTracker:
     """The per-cycle view of a plan: the planned rate at task time ``t``, or None (stale)."""
 
-    # What a step carries to the next, and what it does not (control/carry.py).
-    STEP_STATE = ("used_cycles", "stale_cycles")
-    NOT_STEP_STATE = ("plan", "tolerance_rad")
+    # What a step carries to the next, and what it does not (control/carry.py). The plan is
+    # replaced, never changed, when a re-plan is installed: saved by reference.
+    STEP_STATE = ("plan", "used_cycles", "stale_cycles", "uncovered_cycles", "installed")
+    NOT_STEP_STATE = ("tolerance_rad", "replanning")
 
-    def __init__(self, plan: PreviewPlan, tolerance_rad: float) -> None:
+    def __init__(self, plan: PreviewPlan, tolerance_rad: float, replanning: bool = False) -> None:
         self.plan = plan
         self.tolerance_rad = tolerance_rad
+        self.replanning = replanning  # plans follow each other: a cycle past the last is missed
         self.used_cycles = 0
         self.stale_cycles = 0  # cycles the plan was stale: the plain per-cycle QP ran instead
+        self.uncovered_cycles = 0  # re-planning: cycles past the newest plan's end (plans late)
+        self.installed = 0  # re-plans installed
+
+    def install(self, plan: PreviewPlan) -> None:
+        """Track ``plan`` from now on (a re-plan from the measured state)."""
+        self.plan = plan
+        self.installed += 1
 
     def lookup(
         self, t_s: float | None, q_slave: FloatArray
@@ -307,8 +472,9 @@ class PreviewTracker:
         plan = self.plan
         if t_s is None or not math.isfinite(t_s):
             return None
-        k = round((t_s - plan.t0_s) / plan.dt)
+        k = plan.index(t_s)
         if k < 0 or k >= plan.cycles:
+            self.uncovered_cycles += int(self.replanning and plan.cycles > 0 and k >= 0)
             return None
         if not plan.valid[k]:
             self.stale_cycles += 1
@@ -318,12 +484,14 @@ class PreviewTracker:
             self.stale_cycles += 1
             return None
         self.used_cycles += 1
-        return plan.qd[k], plan.unmet[k]
+        return plan.qd[k], plan.unmet[k] if plan.spreads_unmet else _NO_UNMET
 
     def summary(self) -> dict[str, int]:
         return {
             "used_cycles": self.used_cycles,
             "stale_cycles": self.stale_cycles,
+            "uncovered_cycles": self.uncovered_cycles,
+            "replans_installed": self.installed,
             "windows": self.plan.windows,
             "failed_windows": self.plan.failed_windows,
         }
@@ -334,16 +502,37 @@ class PreviewTracker:
         self.stale_cycles += 1
 
 
-def preview_tracker(cell: CellConfig, task: MasterTask, model: CellModel) -> PreviewTracker:
-    """The cell's preview of ``task`` from the slave's configured start pose, ready to track."""
+def preview_settings(cell: CellConfig) -> PreviewSettings:
     pv = cell.preview
-    settings = PreviewSettings(
+    return PreviewSettings(
         horizon_s=pv.horizon_s,
         commit_s=pv.commit_s,
         box_fraction=pv.box_fraction,
         rotation_weight=cell.controller.rotation_weight,
         tolerance_rad=math.radians(pv.tolerance_deg),
     )
+
+
+def no_plan(dt: float) -> PreviewPlan:
+    """A plan of no cycles: what a re-planning tracker has until its first plan comes."""
+    return PreviewPlan(
+        t0_s=0.0,
+        dt=dt,
+        q=np.zeros((1, 6)),
+        qd=np.zeros((0, 6)),
+        unmet=np.zeros((0, 3)),
+        windows=0,
+        failed_windows=0,
+        valid=np.zeros(0, dtype=bool),
+    )
+
+
+def preview_tracker(cell: CellConfig, task: MasterTask, model: CellModel) -> PreviewTracker:
+    """The cell's preview of ``task``, ready to track: planned from the slave's configured
+    start pose, or (``preview.replan``) empty until the first re-plan is installed."""
+    settings = preview_settings(cell)
+    if cell.preview.replan:
+        return PreviewTracker(no_plan(cell.slave.cycle_s), settings.tolerance_rad, True)
     plan = plan_preview(
         model,
         task,
@@ -377,7 +566,12 @@ __all__ = [
     "PreviewPlan",
     "PreviewSettings",
     "PreviewTracker",
+    "ReplanRequest",
     "around_plan",
+    "no_plan",
     "plan_preview",
+    "preview_settings",
     "preview_tracker",
+    "replan_preview",
+    "replan_request",
 ]

@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 from rsi_controller.control.compensator import CompensatorState, SlaveCommand
 from rsi_controller.protocol.rsi import LATE_FRACTION, KrcPacket
 from rsi_controller.service.guard import GuardResult, Proposal
+from rsi_controller.service.replan import replan_after_reply
 from rsi_controller.service.safety import State
 
 if TYPE_CHECKING:
@@ -245,6 +246,7 @@ def after_reply(core: ServiceCore, name: str, latency_s: float) -> None:
         ch.sync.tracker.prepare()
     if ch.link.role == "slave":
         _identify(core)
+        replan_after_reply(core)
     if latency_s > LATE_FRACTION * ch.link.cycle_s:
         # Behind (a stall, a starved CPU): the next packet will likely not be the one
         # expected, and a command computed ahead would be work thrown away.

@@ -37,6 +37,7 @@ from rsi_controller.service.guard import CommandGuard
 from rsi_controller.service.link import CameraSequence, KrcClock, LinkEvent, LinkMonitor
 from rsi_controller.service.master_watch import MasterWatch
 from rsi_controller.service.recorder import LINKS, Recorder
+from rsi_controller.service.replan import replanner_for
 from rsi_controller.service.safety import Event, SafetyMachine, State
 from rsi_controller.service.summary import core_summary
 from rsi_controller.service.sync import CommandSync, adopt_held_offset, servo_model
@@ -114,6 +115,7 @@ class ServiceCore:
         self.compensator = compensator or Compensator(cell)
         self.stream_master = cell.task.source == "stream"
         self.compensator.plan_preview(self.task, streamed=self.stream_master)  # off reply path
+        self.replanner = replanner_for(self)  # the preview re-planned in a process of its own
         self.task_t = 0.0
         self.task_done = False
         self.master_qd_estimate = np.zeros(6)

@@ -171,6 +171,8 @@ class Service:
         self.notifier.close()
         if self.exporter is not None:
             self.exporter.close()
+        if self.core.replanner is not None:
+            self.core.replanner.close()
 
     def _drain(
         self, sock: socket.socket, allowed_ip: str, on_foreign: Callable[[str], None]

@@ -47,6 +47,7 @@ def core_summary(core: ServiceCore) -> dict[str, Any]:
             "fallback_cycles": core.fallback_cycles,
             "guard_check_failures": core.guard_problems,
             "preview": pv.summary() if (pv := core.compensator.preview) else None,
+            "replan": rp.summary() if (rp := core.replanner) else None,
             "identification": core.compensator.identification_summary(),
         },
         "links": {name: ch.monitor.summary() for name, ch in core.channels.items()},
