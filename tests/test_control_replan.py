@@ -136,6 +136,30 @@ def test_a_re_plan_from_a_moving_displaced_slave_keeps_the_boxes(model, stroke):
     assert np.abs(plan.qd).max() > 0.0  # it plans the motion the master's task asks for
 
 
+def test_a_slave_that_can_only_brake_in_time_with_the_whole_box_gets_a_plan_that_does(
+    model, stroke
+):
+    cell = _tight_cell()
+    limits = LimitArrays.from_limits(cell.limits.slave)
+    v, a, hi = limits.velocity, limits.acceleration, limits.upper
+    q0 = np.array(cell.slave.start_pose, float)
+    qd0 = np.zeros(6)
+    qd0[5] = 0.6 * v[5]  # towards A6's upper limit: 7.2 deg to stop with the whole box
+    settings = PreviewSettings()  # the plan's share: 85 %, 8.4 deg to stop
+    for room_deg, plannable in ((7.5, True), (5.0, False)):
+        q0[5] = hi[5] - math.radians(room_deg)
+        request = ReplanRequest(stroke.rest_s, q0, qd0, np.zeros(3))
+        plan = replan_preview(model, stroke, limits, "decoupled", request, DT, settings)
+        if not plannable:
+            assert plan is None  # it cannot stop there: no plan, the per-cycle QP brakes
+            continue
+        assert plan is not None
+        steps = np.abs(np.diff(np.vstack([qd0, plan.qd]), axis=0))
+        assert np.all(steps <= a * DT * (1 + 1e-6))
+        assert steps[:, 5].max() > settings.box_fraction * a[5] * DT  # it took the whole box
+        assert plan.q[:, 5].max() <= hi[5]
+
+
 def test_a_late_or_failed_plan_is_not_installed_and_the_per_cycle_qp_runs(model, stroke):
     cell = _tight_cell()
     tracker = preview_tracker(cell, stroke, model)

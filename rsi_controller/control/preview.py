@@ -307,6 +307,13 @@ def replan_preview(
     )
     z = window.solve(q0[rows_b], qd0[rows_b], np.zeros(3))
     if z is None:
+        if cfg.box_fraction < 1.0:
+            # No way inside the plan's share of the boxes (a slave braking towards a limit with
+            # the feedback's part): the whole boxes, which every command is held to anyway.
+            whole = dataclasses.replace(cfg, box_fraction=1.0)
+            return replan_preview(
+                model, task, limits, variant, request, dt, whole, feedback_leak_per_s
+            )
         return None
     nodes = np.vstack([qd0, z @ s_mat.T])  # (hh+1, 6): the rate at the end of each step
     unmet_nodes = targets - np.einsum("kij,kj->ki", blocks_b, z)
