@@ -191,7 +191,9 @@ def test_a_late_or_failed_plan_is_not_installed_and_the_per_cycle_qp_runs(model,
     on_time.ask(request, t)
     plan = on_time.take(t)
     assert plan is not None and on_time.counts.installed == 1
+    revision = comp.revision
     comp.install_plan(plan)
+    assert comp.revision != revision  # a command computed ahead of the plan is not used
     cmd = comp.step(SlaveInputs(q_m, qd_m, q0, np.zeros(6), None, task_t_s=t), DT)
     assert cmd.diagnostics.preview and not cmd.diagnostics.violations
     past = t + plan.cycles * DT

@@ -18,13 +18,18 @@ def metrics(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     return experiment("preview", out, lab=lab, progress=lab.progress), out
 
 
-def test_the_preview_run_tracks_its_plan_within_the_limits(metrics: tuple[dict, Path]) -> None:
+def test_the_preview_runs_track_their_plans_within_the_limits(metrics: tuple[dict, Path]) -> None:
     m, out = metrics
-    pv = m["preview"]
-    assert pv is not None and pv["failed_windows"] == 0 and pv["windows"] > 0
+    pv = m["preview"]["preview"]
+    assert pv["failed_windows"] == 0 and pv["windows"] > 0
     assert pv["used_cycles"] > 0  # the plan steered the slave for part of the run at least
-    assert pv["used_cycles"] + pv["stale_cycles"] > 0
-    for key in ("qp", "preview"):
+    # Re-planned: plans came back from the planning process in time and were tracked.
+    for key in ("replan", "replan_calm"):
+        rp = m["replan"][key]
+        assert rp["requested"] > 5 and rp["installed"] > 0 and not rp["worker_lost"], rp
+        assert rp["installed"] + rp["late"] + rp["failed"] <= rp["requested"]
+        assert m["preview"][key]["used_cycles"] > 0 and m["preview"][key]["replans_installed"] > 0
+    for key in ("qp", "preview", "replan", "qp_calm", "replan_calm"):
         run = m["runs"][key]
         assert run["controller"]["final_state"] in ("stopped", "running", "done", "idle"), run
         assert m["violations"][key] == {
@@ -32,7 +37,10 @@ def test_the_preview_run_tracks_its_plan_within_the_limits(metrics: tuple[dict, 
             "tight_velocity_cycles": 0,
             "guard_check_failures": 0,
         }
+        assert m["slave_reply_latency_us"][key]["p50"] > 0
     assert m["runs"]["qp"]["controller"]["combine"] == "qp"
     for name in m["figures"]:
         assert (out / name).stat().st_size > 10_000
-    assert set(m["share_of_joint_qp"]) == {"rms_xy", "rms_yaw"}
+    assert set(m["share_of_joint_qp"]) == {"preview", "replan", "replan_calm"}
+    for floor in (m["floor"], m["floor_calm"]):
+        assert 0 < floor["share_rms_xy"] <= 1.0

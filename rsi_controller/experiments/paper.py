@@ -24,6 +24,7 @@ PAPER_CLAIMS = {
     "some elasticity in the cables), ... and in the camera time delays.",
     "combine": "(not in the paper: it sums feedforward and feedback; the joint QP keeps the sum "
     "inside the slave's limits)",
-    "preview": "(not in the paper: the streamed task is known ahead; a receding-horizon preview "
-    "starts the slave early where the per-cycle QP would saturate)",
+    "preview": "(not in the paper: the streamed task is known ahead; a receding-horizon preview, "
+    "planned once or re-planned from the measured state, steers the slave ahead where the "
+    "per-cycle QP would saturate)",
 }
