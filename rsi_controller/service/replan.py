@@ -50,9 +50,6 @@ _PLANNING = (State.RUNNING, State.DEGRADED)
 if TYPE_CHECKING:
     from rsi_controller.service.core import ServiceCore
 
-#: The planning process's niceness (added to what it inherits).
-PLANNER_NICE = 10
-
 Answer = tuple[PreviewPlan | None, float]  # the plan (None: the solver failed), compute time
 
 
@@ -80,11 +77,10 @@ def plan_from(
 def _serve(conn: Connection, cell: CellConfig, task: MasterTask) -> None:
     """The planning process: one request at a time, until the service closes the pipe."""
     with contextlib.suppress(OSError, AttributeError):
-        # Never above the service's own threads, whatever it was started from, and behind
-        # the time-shared work beside it (the service without realtime, an emulator): a plan
-        # has a whole commit_s to come back in.
+        # Never above the service's own threads, whatever it was started from. Not niced
+        # either: beside a busy lockstep emulator a plan at nice +10 came back too late for
+        # commit_s in 23 of 85 and 35 of 71 requests.
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.nice(PLANNER_NICE)
     model = CellModel(cell.model, gravity=True)
     with contextlib.suppress(EOFError, OSError, KeyboardInterrupt):
         while True:
