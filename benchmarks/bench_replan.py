@@ -171,7 +171,7 @@ def main() -> None:
                 if rp is not None:
                     # The last request's answer, so the next round starts with an idle planner.
                     deadline = time.perf_counter() + 2.0
-                    while rp._asked_at is not None and time.perf_counter() < deadline:
+                    while rp.waiting and time.perf_counter() < deadline:
                         rp.take(t_task)
                         time.sleep(0.005)
                     planners[mode].append(rp.summary())

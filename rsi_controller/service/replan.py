@@ -166,6 +166,11 @@ class Replanner:
         self.counts.installed += 1
         return plan
 
+    @property
+    def waiting(self) -> bool:
+        """A request is out and its answer not taken yet."""
+        return self._asked_at is not None
+
     def due(self, t_s: float) -> bool:
         return self._asked_at is None and not self.counts.worker_lost and t_s >= self._next_s
 
