@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -13,7 +14,9 @@ from tests.e2e_helpers import write_cell
 @pytest.fixture(scope="module")
 def metrics(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     cell = write_cell(tmp_path_factory.mktemp("cell"), rest_s=30.0, task="default")
-    lab = Lab(cell, seed=3, plan=SHORT, progress=lambda _msg: None)
+    # Five runs: 4 s of the task each (16 re-plans) instead of SHORT's 6 s.
+    plan = dataclasses.replace(SHORT, robust_duration_s=4.0)
+    lab = Lab(cell, seed=3, plan=plan, progress=lambda _msg: None)
     out = tmp_path_factory.mktemp("preview")
     return experiment("preview", out, lab=lab, progress=lab.progress), out
 
