@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import numpy as np
 import pytest
@@ -246,12 +247,13 @@ def test_the_planning_process_answers_a_request(model, stroke):
         q0 = np.array(cell.slave.start_pose)
         request = ReplanRequest(stroke.rest_s, q0, np.zeros(6), np.zeros(3))
         worker.submit(request)
+        assert worker.alive  # it was ready when the constructor returned
         answer = None
-        for _ in range(600):  # the spawned interpreter imports the model first
+        for _ in range(300):
             answer = worker.answer()
             if answer is not None:
                 break
-            worker._conn.poll(0.1)
+            time.sleep(0.05)
         assert answer is not None and worker.alive
         plan, compute_s = answer
         here, _ = plan_from(cell, stroke, model, request)

@@ -50,6 +50,10 @@ _PLANNING = (State.RUNNING, State.DEGRADED)
 if TYPE_CHECKING:
     from rsi_controller.service.core import ServiceCore
 
+#: What the planning process sends once it can plan, and how long the service waits for it.
+READY = "ready"
+READY_TIMEOUT_S = 60.0
+
 Answer = tuple[PreviewPlan | None, float]  # the plan (None: the solver failed), compute time
 
 
@@ -83,6 +87,7 @@ def _serve(conn: Connection, cell: CellConfig, task: MasterTask) -> None:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     model = CellModel(cell.model, gravity=True)
     with contextlib.suppress(EOFError, OSError, KeyboardInterrupt):
+        conn.send(READY)
         while True:
             request = conn.recv()
             conn.send(plan_from(cell, task, model, request))
@@ -99,6 +104,13 @@ class PlanWorker:
         )
         self._process.start()
         child.close()
+        # The spawned interpreter imports the model first (seconds): the service starts once
+        # it can plan, as it does after planning a whole task, before any link is up.
+        if not self._conn.poll(READY_TIMEOUT_S) or self._conn.recv() != READY:
+            self.close()
+            raise RuntimeError(
+                f"the preview's planning process was not ready in {READY_TIMEOUT_S:g} s"
+            )
 
     def submit(self, request: ReplanRequest) -> None:
         self._conn.send(request)
