@@ -280,12 +280,14 @@ def test_malformed_burst_does_not_stop_valid_replies(tmp_path: Path):
     assert result.controller["state"] == "stopped", result.controller["cause"]
     assert_krc_content(result)
     slave = result.controller["links"]["slave"]
-    # Junk queued behind a valid packet is skipped unparsed (only the newest packet is answered),
-    # and the kernel may drop what overflows the receive buffer: the service saw at most 160.
-    assert slave["invalid"] + slave["skipped_stale"] <= 4 * 40, slave
-    # How many junk datagrams are parsed (not skipped behind a newer one) depends on how the
-    # wake-ups fall on a loaded host: at least some must have been parsed and rejected.
-    assert slave["invalid"] >= 1, "the junk reached the service and was rejected"
+    # Each junk datagram the service read is accounted for: parsed and rejected when it came
+    # alone (invalid), else left unparsed behind the valid packet answered in the same wake-up
+    # (skipped_no_ipoc: none of these datagrams has a whole IPOC element). Which of the two
+    # depends on whether the service was idle when it landed: in lockstep with an emulator that
+    # keeps the service busy every cycle, all 160 can come queued. The kernel may drop what
+    # overflows the receive buffer, so at most 160, and at least one must have been read.
+    seen = slave["invalid"] + slave["skipped_no_ipoc"] + slave["skipped_stale"]
+    assert 1 <= seen <= 4 * 40, slave
     assert result.controller["state"] == "stopped"
 
 
