@@ -7,15 +7,15 @@ import math
 
 import numpy as np
 import pytest
-import yaml
 
 from rsi_controller.config import ConfigError, default_cell_path, load_cell, parse_cell
 from rsi_controller.control.compensator import Compensator, SlaveInputs
-from rsi_controller.control.limits import LimitArrays, check_command
+from rsi_controller.control.limits import LimitArrays
 from rsi_controller.control.preview import PreviewSettings, PreviewTracker, plan_preview
 from rsi_controller.control.task import MasterTask
 from rsi_controller.dynamics import CellModel
 from rsi_controller.experiments.dusting import with_tight_slave_boxes
+from tests.preview_helpers import first_strokes, run_on_model
 
 CELL_PATH = default_cell_path()
 CELL = load_cell(CELL_PATH)
@@ -36,32 +36,14 @@ def model() -> CellModel:
 
 @pytest.fixture(scope="module")
 def stroke() -> MasterTask:
-    """The car-dusting task's first strokes (up to a keyframe, at rest), after 1 s of rest."""
-    doc = yaml.safe_load(CELL.task.file.read_text())
-    doc["keyframes"] = doc["keyframes"][:5]
-    doc.pop("description", None)
-    return MasterTask.from_document(doc, 1.0, CELL.limits.master, source="stroke")
+    return first_strokes(CELL)
 
 
 def _run(cell, model, task, tracker):
-    """The compensator (ff) through the task on the model, the KRC integrating its command."""
-    comp = Compensator(cell, model)
-    comp.preview = tracker
-    q = np.array(cell.slave.start_pose, dtype=float)
-    comp.reset(q)
-    qd = np.zeros(6)
-    limits = LimitArrays.from_limits(cell.limits.slave)
-    unmet, problems = [], 0
-    for k in range(math.floor(task.duration_s / DT) + 1):
-        t = k * DT
-        q_m, qd_m, _ = task.sample(t)
-        cmd = comp.step(SlaveInputs(q_m, qd_m, q, qd, None, task_t_s=t), DT)
-        problems += len(check_command(q, cmd.increment, qd, limits, DT))
-        unmet.append(cmd.diagnostics.unmet_momentum)
-        q, qd = q + cmd.increment, cmd.qd
-    unmet_arr = np.array(unmet)
-    drift = np.cumsum(unmet_arr, axis=0) * DT  # momentum impulse the platform took (N s)
-    return unmet_arr, drift, problems
+    """The compensator (ff) through the task on the model; with the momentum impulse the
+    platform took (N s)."""
+    unmet, _, problems = run_on_model(cell, model, task, tracker)
+    return unmet, np.cumsum(unmet, axis=0) * DT, problems
 
 
 def test_preview_keeps_the_limits_and_leaves_less_momentum_unmet_on_the_tight_case(model, stroke):

@@ -8,11 +8,10 @@ import time
 
 import numpy as np
 import pytest
-import yaml
 
 from rsi_controller.config import default_cell_path, load_cell
 from rsi_controller.control.compensator import Compensator, SlaveInputs
-from rsi_controller.control.limits import LimitArrays, check_command
+from rsi_controller.control.limits import LimitArrays
 from rsi_controller.control.preview import (
     PreviewSettings,
     PreviewTracker,
@@ -25,6 +24,7 @@ from rsi_controller.control.task import MasterTask
 from rsi_controller.dynamics import CellModel
 from rsi_controller.experiments.dusting import with_tight_slave_boxes
 from rsi_controller.service.replan import PlanWorker, Replanner, plan_from
+from tests.preview_helpers import first_strokes, run_on_model
 
 CELL = load_cell(default_cell_path())
 DT = CELL.slave.cycle_s
@@ -47,11 +47,7 @@ def model() -> CellModel:
 
 @pytest.fixture(scope="module")
 def stroke() -> MasterTask:
-    """The car-dusting task's first strokes, after 1 s of rest."""
-    doc = yaml.safe_load(CELL.task.file.read_text())
-    doc["keyframes"] = doc["keyframes"][:5]
-    doc.pop("description", None)
-    return MasterTask.from_document(doc, 1.0, CELL.limits.master, source="stroke")
+    return first_strokes(CELL)
 
 
 class DelayedWorker:
@@ -74,38 +70,6 @@ class DelayedWorker:
             return None
         answer, self.pending = self.pending[0], []
         return answer
-
-
-def _run(cell, model, task, tracker, *, replanner=None, push_at=None, push=None):
-    """The compensator (ff) through the task, the KRC integrating its command; with a
-    ``replanner``, asked every cycle as the service does after the slave's reply. ``push``: a
-    displacement of the slave at cycle ``push_at`` (what the feedback or a disturbance does)."""
-    comp = Compensator(cell, model)
-    comp.preview = tracker
-    q = np.array(cell.slave.start_pose, dtype=float)
-    comp.reset(q)
-    qd = np.zeros(6)
-    limits = LimitArrays.from_limits(cell.limits.slave)
-    unmet, on_plan, problems = [], [], 0
-    for k in range(math.floor(task.duration_s / DT) + 1):
-        t = k * DT
-        if k == push_at:
-            q = q + push
-        q_m, qd_m, _ = task.sample(t)
-        cmd = comp.step(SlaveInputs(q_m, qd_m, q, qd, None, task_t_s=t), DT)
-        problems += len(check_command(q, cmd.increment, qd, limits, DT))
-        unmet.append(cmd.diagnostics.unmet_momentum)
-        on_plan.append(cmd.diagnostics.preview)
-        q, qd = q + cmd.increment, cmd.qd
-        if replanner is not None:
-            plan = replanner.take(t)
-            if plan is not None:
-                comp.install_plan(plan)
-            if replanner.due(t):
-                request = comp.replan_request(t + DT, q, qd)
-                assert request is not None
-                replanner.ask(request, t)
-    return np.array(unmet), np.array(on_plan), problems
 
 
 def _impulse_rms(unmet: np.ndarray, since: int = 0) -> float:
@@ -221,14 +185,14 @@ def test_re_planning_from_a_displaced_slave_tracks_again_where_a_plan_made_once_
         ),
         settings.tolerance_rad,
     )
-    _, on_once, problems_once = _run(cell, model, stroke, once, push_at=push_at, push=push)
+    _, on_once, problems_once = run_on_model(cell, model, stroke, once, push_at=push_at, push=push)
     tracker = preview_tracker(cell, stroke, model)
     worker = DelayedWorker(cell, stroke, model, delay=4)
     replanner = Replanner(worker, every_s=EVERY * DT, deadline_s=EVERY * DT)
-    unmet_rp, on_rp, problems_rp = _run(
+    unmet_rp, on_rp, problems_rp = run_on_model(
         cell, model, stroke, tracker, replanner=replanner, push_at=push_at, push=push
     )
-    unmet_qp, _, _ = _run(cell, model, stroke, None, push_at=push_at, push=push)
+    unmet_qp, _, _ = run_on_model(cell, model, stroke, None, push_at=push_at, push=push)
     assert problems_once == problems_rp == 0
     after = slice(push_at + 1, None)
     # The plan made once never fits again; the re-plan does within a period and its delay.

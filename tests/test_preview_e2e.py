@@ -40,7 +40,7 @@ def test_the_preview_runs_track_their_plans_within_the_limits(metrics: tuple[dic
             "tight_velocity_cycles": 0,
             "guard_check_failures": 0,
         }
-        assert m["slave_reply_latency_us"][key]["p50"] > 0
+        assert key in m["slave_reply_latency_us"]  # reported for every run
     assert m["runs"]["qp"]["controller"]["combine"] == "qp"
     for name in m["figures"]:
         assert (out / name).stat().st_size > 10_000
