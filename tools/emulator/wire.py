@@ -89,25 +89,10 @@ class RobWriter:
     def build(self, state: RobState) -> bytes:
         d = self.decimals
         num = _formatter(d)
-        cart_actual, cart_setpoint = state.cart_actual, state.cart_setpoint
         degrees = math.degrees
         sources: dict[str, Sequence[float]] = {
-            "DEF_RIst": (
-                cart_actual[0] * 1000.0,
-                cart_actual[1] * 1000.0,
-                cart_actual[2] * 1000.0,
-                degrees(cart_actual[3]),
-                degrees(cart_actual[4]),
-                degrees(cart_actual[5]),
-            ),
-            "DEF_RSol": (
-                cart_setpoint[0] * 1000.0,
-                cart_setpoint[1] * 1000.0,
-                cart_setpoint[2] * 1000.0,
-                degrees(cart_setpoint[3]),
-                degrees(cart_setpoint[4]),
-                degrees(cart_setpoint[5]),
-            ),
+            "DEF_RIst": _pose_mm_deg(state.cart_actual),
+            "DEF_RSol": _pose_mm_deg(state.cart_setpoint),
             "DEF_AIPos": [degrees(a) for a in state.axis_actual],
             "DEF_ASPos": [degrees(a) for a in state.axis_setpoint],
         }
@@ -130,6 +115,12 @@ class RobWriter:
             parts.append(f"<{name} {' '.join(attrs)}/>")
         parts.append(f"<IPOC>{int(state.ipoc)}</IPOC></Rob>")
         return "".join(parts).encode("ascii")
+
+
+def _pose_mm_deg(pose: Sequence[float]) -> tuple[float, ...]:
+    """A Cartesian pose (m, rad) as the KRC writes it: X, Y, Z in mm, A, B, C in degrees."""
+    deg = math.degrees
+    return (pose[0] * 1e3, pose[1] * 1e3, pose[2] * 1e3, deg(pose[3]), deg(pose[4]), deg(pose[5]))
 
 
 def _formatter(decimals: int) -> Callable[[float], str]:
