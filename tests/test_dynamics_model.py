@@ -91,6 +91,21 @@ def test_blocks_are_fresh_arrays(cm):
     np.testing.assert_array_equal(first.M_pr2, saved)  # no aliasing of preallocated scratch
 
 
+def test_the_constrained_blocks_are_the_momentum_blocks_rows_to_the_last_bit(cm):
+    rows = list(CONSTRAINED_ROWS)
+    for q, _ in _random_states(cm, 20):
+        full = cm.momentum_blocks(q)
+        part = cm.constrained_blocks(q)
+        np.testing.assert_array_equal(part.M_pr1, full.M_pr1[rows])
+        np.testing.assert_array_equal(part.M_pr2, full.M_pr2[rows])
+        np.testing.assert_array_equal(part.M_r2, full.M_r2)
+    first = cm.constrained_blocks(cm.neutral_q(np.zeros(6), np.zeros(6)))
+    saved = first.M_pr2.copy(), first.M_r2.copy()
+    cm.constrained_blocks(cm.neutral_q(np.ones(6), -np.ones(6)))
+    np.testing.assert_array_equal(first.M_pr2, saved[0])  # no aliasing of preallocated scratch
+    np.testing.assert_array_equal(first.M_r2, saved[1])
+
+
 def test_platform_block_is_the_system_composite_inertia_in_inertial_axes(cm):
     """Linear rows: m v + m w x (c - p). So M_p = [[m E, -m [c-p]x], [m [c-p]x, I_p]]."""
     for q, _ in _random_states(cm, 4):
@@ -333,12 +348,15 @@ def test_neutral_q_normalises_and_orders(cm):
         "not numbers",
         np.concatenate([np.zeros(3), [0, 0, 0, 2.0], np.zeros(12)]),  # quaternion not unit
         np.concatenate([np.zeros(3), [0, 0, 0, 1.0], np.zeros(11), [np.inf]]),
+        np.concatenate([np.zeros(3), [0, 0, 0, 1.0], [np.inf, -np.inf], np.zeros(10)]),
+        np.concatenate([[np.nan], np.zeros(2), [0, 0, 0, 1.0], np.zeros(12)]),
     ],
 )
 def test_bad_configurations_are_typed_errors(cm, bad):
     v = np.zeros(18)
     for call in (
         lambda: cm.momentum_blocks(bad),
+        lambda: cm.constrained_blocks(bad),
         lambda: cm.total_momentum(bad, v),
         lambda: cm.platform_acceleration(bad, v, np.zeros(12), np.zeros(6)),
         lambda: cm.frame_pose(bad, "platform"),

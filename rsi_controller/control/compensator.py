@@ -2,9 +2,10 @@
 
 Per cycle (``Compensator.step``):
 
-1. the momentum blocks of the model at the current configuration (both arms' joint angles;
-   the platform at its nominal pose - it is meant to stay there, and its small sway changes the
-   inertial-axes blocks by far less than the model's own uncertainty);
+1. the momentum blocks the cycle uses (``CellModel.constrained_blocks``) at the current
+   configuration (both arms' joint angles; the platform at its nominal pose - it is meant to
+   stay there, and its small sway changes the inertial-axes blocks by far less than the model's
+   own uncertainty);
 2. the feedforward target ``-M_pr1' qd_master`` (Eq. 11), when the mode includes ``ff``;
 3. the feedback momentum of Eq. 28 (``PassivityFeedback``), when the mode includes ``fb``;
 4. the velocity interval of every slave joint for this cycle (``limits.velocity_bounds``);
@@ -62,7 +63,7 @@ from rsi_controller.control.preview import (
 )
 from rsi_controller.control.rest import MasterRest, NoiseFloorGain
 from rsi_controller.control.task import MasterTask
-from rsi_controller.dynamics import CONSTRAINED_ROWS, CellModel, DynamicsError
+from rsi_controller.dynamics import CellModel, DynamicsError
 
 FloatArray = NDArray[np.float64]
 
@@ -75,8 +76,6 @@ UNMET_REL_TOL = 1e-6
 #: stale time (300 ms), by which time the hold would have put about four frames' worth of one
 #: old velocity into the feedback momentum, which the platform then gets back as a push.
 HELD_SAMPLE_MAX_PERIODS = 1.5
-
-_ROWS = np.array(CONSTRAINED_ROWS)
 
 
 @dataclass(frozen=True)
@@ -331,11 +330,11 @@ class Compensator:
         q[7:13] = q_master
         q[13:19] = q_slave
         try:
-            blocks = self.model.momentum_blocks(q)
+            blocks = self.model.constrained_blocks(q)
         except DynamicsError as exc:
             return self._fallback(q_slave, qd_prev, dt, bounds, f"ModelError: {exc}")
-        m_pr2_rows = blocks.M_pr2[_ROWS]
-        target_ff = -(blocks.M_pr1[_ROWS] @ qd_master) if self.uses_ff else self._zero3
+        m_pr2_rows = blocks.M_pr2
+        target_ff = -(blocks.M_pr1 @ qd_master) if self.uses_ff else self._zero3
         p_fb = self._zero3
         if self.uses_fb:
             est = inputs.platform
@@ -403,7 +402,7 @@ class Compensator:
                 command, diagnostics=dataclasses.replace(command.diagnostics, preview=True)
             )
         if self.observer is not None:
-            self._p_arms = blocks.M_pr1[_ROWS] @ qd_master + m_pr2_rows @ command.qd
+            self._p_arms = blocks.M_pr1 @ qd_master + m_pr2_rows @ command.qd
         return command
 
     def plan_preview(self, task: MasterTask, *, streamed: bool) -> None:
@@ -509,8 +508,8 @@ class Compensator:
         qd, increment, change = finalize_velocity(qd_desired, bounds, self.limits, dt)
         violations = tuple(check_command(q_slave, increment, qd_prev, self.limits, dt))
         unmet = target - m_pr2_rows @ qd if m_pr2_rows.shape == (3, 6) else self._zero3.copy()
-        unmet_norm = math.sqrt(float(unmet @ unmet))
-        tol = UNMET_ABS_TOL + UNMET_REL_TOL * math.sqrt(float(target @ target))
+        unmet_norm = math.hypot(*unmet.tolist())  # three entries: cheaper than numpy's calls
+        tol = UNMET_ABS_TOL + UNMET_REL_TOL * math.hypot(*target.tolist())
         saturated = unmet_norm > tol or change > 1e-9
         self._unmet_last = unmet if saturated else None
         fallback = result is not None and not result.ok

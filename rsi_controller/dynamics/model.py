@@ -54,6 +54,7 @@ ARM_FRAME_NAMES = ("base_link", *(f"link_{i}" for i in range(1, 7)), "flange", "
 
 PLATFORM_FRAME = "platform"
 _QUAT_TOLERANCE = 1e-6
+_FLOAT64 = np.dtype(np.float64)
 
 
 class DynamicsError(RsiControllerError, ValueError):
@@ -72,6 +73,16 @@ class MomentumBlocks:
     M_pr1: FloatArray  # (6, 6) platform-master coupling
     M_pr2: FloatArray  # (6, 6) platform-slave coupling
     M_r1: FloatArray  # (6, 6) master joint-space inertia (armature included)
+    M_r2: FloatArray  # (6, 6) slave joint-space inertia (armature included)
+
+
+@dataclass(frozen=True)
+class ConstrainedBlocks:
+    """What one slave cycle needs of :class:`MomentumBlocks`: the couplings' rows
+    ``CONSTRAINED_ROWS`` (x, y, rz; inertial axes) and the slave's inertia."""
+
+    M_pr1: FloatArray  # (3, 6) platform-master coupling, constrained rows
+    M_pr2: FloatArray  # (3, 6) platform-slave coupling, constrained rows
     M_r2: FloatArray  # (6, 6) slave joint-space inertia (armature included)
 
 
@@ -221,6 +232,8 @@ class CellModel:
         self._arm_data = self._arm_model.createData()
         self._arm_frame_ids = {f.name: i for i, f in enumerate(self._arm_model.frames)}
         self._rot6 = np.zeros((6, 6))
+        # The rows CONSTRAINED_ROWS (x, y, rz) of the 6 x 6 rotation blockdiag(R, R).
+        self._rot_constrained = np.zeros((3, 6))
         probe = pin.randomConfiguration(self.model, -np.ones(NQ), np.ones(NQ))
         probe_m = pin.crba(self.model, self.data, probe, pin.Convention.WORLD)
         # Older Pinocchio releases fill only the upper triangle; this one returns it whole.
@@ -251,16 +264,18 @@ class CellModel:
         )
 
     def _check_q(self, q: ArrayLike) -> FloatArray:
-        if type(q) is not np.ndarray or q.shape != (NQ,) or q.dtype != np.float64:
+        if type(q) is not np.ndarray or q.shape != (NQ,) or q.dtype is not _FLOAT64:
             q = _vector(q, NQ, "q")
-        # One dot product catches NaN/Inf anywhere (they propagate) - cheaper than isfinite.
-        if not math.isfinite(float(q @ q)):
+        # In plain floats (19 entries: cheaper than numpy's calls); one sum catches NaN and
+        # infinity anywhere (they propagate).
+        values = q.tolist()
+        if not math.isfinite(sum(values)):
             raise DynamicsError(f"q: must be finite, got {q}")
-        quat = q[3:7]
-        if abs(float(quat @ quat) - 1.0) > _QUAT_TOLERANCE:
+        x, y, z, w = values[3:7]
+        norm2 = x * x + y * y + z * z + w * w
+        if abs(norm2 - 1.0) > _QUAT_TOLERANCE:
             raise DynamicsError(
-                f"q[3:7]: platform quaternion must have unit norm, "
-                f"got norm {math.sqrt(float(quat @ quat)):.9f}"
+                f"q[3:7]: platform quaternion must have unit norm, got norm {math.sqrt(norm2):.9f}"
             )
         return q
 
@@ -296,6 +311,19 @@ class CellModel:
             M_pr2=coupling[:, 6:],
             M_r1=m[6:12, 6:12].copy(),
             M_r2=m[12:, 12:].copy(),
+        )
+
+    def constrained_blocks(self, q: ArrayLike) -> ConstrainedBlocks:
+        """The rows of :meth:`momentum_blocks` one slave cycle uses, without the platform
+        block and the master's inertia it does not (the compensator's per-cycle call)."""
+        m = self._crba(self._check_q(q))
+        rot = self.data.oMi[1].rotation
+        t = self._rot_constrained
+        t[:2, :3] = rot[:2]
+        t[2, 3:] = rot[2]
+        coupling = t @ m[:6, 6:]
+        return ConstrainedBlocks(
+            M_pr1=coupling[:, :6], M_pr2=coupling[:, 6:], M_r2=m[12:, 12:].copy()
         )
 
     def total_momentum(self, q: ArrayLike, v: ArrayLike) -> FloatArray:
