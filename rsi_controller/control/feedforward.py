@@ -250,17 +250,19 @@ class MomentumQp:
         self._p_data = np.where(self._p_rows == self._p_cols, 1.0, 0.0)
         self._b[3 : 3 + 2 * nb] = 1.0
         self._solver = self._new_solver()
-        self._h = np.zeros((n, n))
-        self._coupling = np.zeros((3, n))
-        self._kkt = np.zeros((n + 3, n + 3))
-        self._kkt_rhs = np.zeros(n + 3)
-        self._kkt_rhs2 = np.zeros((n + 3, 2))
         #: Verified optimum from recent cycles' active sets when a bound binds (False: the
         #: interior point method decides every cycle the closed form does not).
         self.active_set = True
         self._active = ActiveSetSolver(
             self.selection[self.bounded_joints], self.slack_weights, self._joint5_slot
         )
+        # This cycle's model, written once into the active set's KKT matrix and read from
+        # there: the inertia H, the coupling B and the equality-only KKT [H B'; B 0].
+        self._h = self._active.inertia
+        self._coupling = self._active.coupling
+        self._kkt = self._active.equality_kkt
+        self._kkt_rhs = np.zeros(n + 3)
+        self._kkt_rhs2 = np.zeros((n + 3, 2))
 
     def _new_solver(self) -> clarabel.DefaultSolver:
         """A Clarabel solver for the current data (used once; the benchmark times rebuilding)."""
@@ -282,11 +284,7 @@ class MomentumQp:
         s = self.selection
         np.matmul(s.T, m_r2 @ s, out=self._h)
         np.matmul(m_pr2_rows, s, out=self._coupling)
-        n = self.n
-        kkt = self._kkt
-        kkt[:n, :n] = self._h
-        kkt[n:, :n] = self._coupling
-        kkt[:n, n:] = self._coupling.T
+        self._active.coupling_written()
 
     def min_energy(self, momentum: FloatArray) -> FloatArray:
         """Joint rates (6) carrying ``momentum`` with least kinetic energy, no bounds (after
@@ -298,7 +296,7 @@ class MomentumQp:
         except np.linalg.LinAlgError:
             return np.zeros(6)
         qd = self.selection @ z
-        return qd if math.isfinite(float(qd @ qd)) else np.zeros(6)
+        return qd if math.isfinite(sum(qd.tolist())) else np.zeros(6)
 
     def solve(
         self,
@@ -327,9 +325,7 @@ class MomentumQp:
                     active.remember(active.free)
                     return shortcut
             if self.active_set:
-                found = active.solve(
-                    self._h, self._coupling, target, lower, upper, skip_free=free_first
-                )
+                found = active.solve(target, lower, upper, skip_free=free_first)
                 if found is not None:
                     active.remember(found[1])
                     return self._result(found[0], m_pr2_rows, target, bounds, t0, share)

@@ -253,12 +253,13 @@ def check_command(
         return [
             f"shape mismatch: q {q_arr.shape}, increment {inc.shape}, limits {limits.lower.shape}"
         ]
-    if not np.all(np.isfinite(inc)):
+    incs = inc.tolist()
+    # One sum of plain floats catches NaN and infinity anywhere (they propagate).
+    if not math.isfinite(sum(incs)):
         return ["increment is not finite"]
     tol = 1.0 + CHECK_RTOL
     lows, ups, vels, accs, caps = limits.as_lists()
     qs = q_arr.tolist()
-    incs = inc.tolist()
     qd_prevs = qd_prev_arr.tolist()
     for i in range(len(incs)):
         axis = f"A{i + 1}"

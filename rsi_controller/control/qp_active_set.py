@@ -100,6 +100,9 @@ class ActiveSetSolver:
         "nb",
         "_a",
         "_kkt",
+        "inertia",
+        "coupling",
+        "equality_kkt",
         "_edges",
         "_weights",
         "_dual_tol",
@@ -111,6 +114,7 @@ class ActiveSetSolver:
         "_target",
         "_point",
         "_row_price",
+        "free",
     )
 
     def __init__(self, box_rows: FloatArray, slack_weights: FloatArray, joint5_slot: int) -> None:
@@ -118,12 +122,17 @@ class ActiveSetSolver:
         nb = box_rows.shape[0]
         self.n, self.nb = n, nb
         m = 3 + nb
-        self._a = np.zeros((m, n))  # A = [B; G]
-        self._a[3:] = box_rows
-        # The KKT matrix of every row at once, [H A'; A 0]; a guess's system is a submatrix.
+        # The KKT matrix of every row at once, [H A'; A 0] with A = [B; G]; a guess's system is
+        # a submatrix.  The owner writes H and B in place (``inertia``, ``coupling``, then
+        # ``coupling_written``): one copy of the cycle's model, which the owner's equality-only
+        # KKT [H B'; B 0] (``equality_kkt``) shares too.
         self._kkt = np.zeros((n + m, n + m))
         self._kkt[n + 3 :, :n] = box_rows
         self._kkt[:n, n + 3 :] = box_rows.T
+        self._a = self._kkt[n:, :n]  # A = [B; G]
+        self.inertia = self._kkt[:n, :n]
+        self.coupling = self._kkt[n : n + 3, :n]
+        self.equality_kkt = self._kkt[: n + 3, : n + 3]
         self._edges = np.zeros(3 + 2 * nb)  # [target, lower, upper]
         self._weights: list[float] = [float(w) for w in slack_weights]
         self._dual_tol = KKT_DUAL_REL_TOL * max(self._weights)
@@ -136,11 +145,13 @@ class ActiveSetSolver:
         self._target: list[float] = []
         self._point: list[bool] = []
         self._row_price: list[float] = [0.0, 0.0, 0.0]  # last multipliers of the met rows
+        #: The active set "nothing binds, every row met".
+        self.free: Guess = ((0, 0, 0), (0,) * nb)
 
-    @property
-    def free(self) -> Guess:
-        """The active set "nothing binds, every row met"."""
-        return (0, 0, 0), (0,) * self.nb
+    def coupling_written(self) -> None:
+        """``coupling`` holds this cycle's B: mirror it into the KKT matrix's upper block."""
+        n = self.n
+        self._kkt[:n, n : n + 3] = self.coupling.T
 
     def recent(self) -> Guess | None:
         """The active set optimal most recently, if any."""
@@ -170,31 +181,29 @@ class ActiveSetSolver:
         return rows, bounds
 
     def solve(
-        self, h: FloatArray, coupling: FloatArray, target: FloatArray, lower: FloatArray,
-        upper: FloatArray, *, skip_free: bool,
-    ) -> tuple[FloatArray, Guess] | None:  # fmt: skip
-        """The verified optimum ``(z, its active set)``, or None (the caller's solver decides).
+        self, target: FloatArray, lower: FloatArray, upper: FloatArray, *, skip_free: bool
+    ) -> tuple[FloatArray, Guess] | None:
+        """The verified optimum ``(z, its active set)`` of this cycle's model (``inertia``,
+        ``coupling``), or None (the caller's solver decides).
 
         ``skip_free``: "nothing binds" was already tried (the caller's closed form)."""
         n = self.n
         kkt, edges = self._kkt, self._edges
-        kkt[:n, :n] = h
-        kkt[n : n + 3, :n] = coupling
-        kkt[:n, n : n + 3] = coupling.T
-        self._a[:3] = coupling
         nb = self.nb
         edges[:3] = target
         edges[3 : 3 + nb] = lower
         edges[3 + nb :] = upper
-        lower_l, upper_l = lower.tolist(), upper.tolist()
-        # One sum catches NaN and infinity anywhere (they propagate).
-        if not math.isfinite(float(kkt.sum()) + float(edges.sum())) or any(
+        lower_l, upper_l, target_l = lower.tolist(), upper.tolist(), target.tolist()
+        # The largest entry of [H A'] (A: every data row) is NaN or infinite when any entry is,
+        # and one sum catches NaN and infinity in the edges (they propagate).
+        largest = float(np.abs(kkt[:n]).max())
+        if not math.isfinite(largest + sum(lower_l) + sum(upper_l) + sum(target_l)) or any(
             lo > hi for lo, hi in zip(lower_l, upper_l, strict=True)
         ):
             return None  # an empty or non-finite box or data: not this shortcut's to judge
         # Scale of the KKT matrix, for the rounding allowance of the checks.
-        self._kkt_norm = n * max(float(np.abs(kkt[:n]).max()), 1.0)
-        self._lower, self._upper, self._target = lower_l, upper_l, target.tolist()
+        self._kkt_norm = n * max(largest, 1.0)
+        self._lower, self._upper, self._target = lower_l, upper_l, target_l
         self._point = [hi - lo <= KKT_PRIMAL_TOL for lo, hi in zip(lower_l, upper_l, strict=True)]
         self._row_price = [0.0, 0.0, 0.0]
         # The remembered sets first ("nothing binds" last when the caller's closed form just
@@ -268,26 +277,31 @@ class ActiveSetSolver:
             return (tuple(eq_guess), guess[1])
         n = self.n
         kkt = self._kkt[layout.ix]
-        rhs = np.empty(kkt.shape[0])
-        np.matmul(layout.pull, self._a[:3], out=rhs[:n])  # c = B' (w sign) of the unmet rows
+        rhs = np.zeros(kkt.shape[0])
+        if layout.unmet:
+            np.matmul(layout.pull, self.coupling, out=rhs[:n])  # c = B' (w sign), unmet rows
         rhs[n:] = self._edges[layout.pick]
         _, _, sol, info = lapack.dgesv(kkt, rhs)
         if info != 0:
             return None
-        size = float(np.abs(sol).max())
-        if not math.isfinite(size):
+        # Plain floats from here (a dozen entries, cheaper than numpy's calls).
+        sol_l = sol.tolist()
+        if not math.isfinite(sum(sol_l)):
             return None
+        size = max(map(abs, sol_l))
         # What rounding may leave in the rows (a backward stable solve leaves errors of eps
         # times the matrix's and the solution's size).
         slack = KKT_PRIMAL_TOL + ROUNDING * self._kkt_norm * size
         z = sol[:n]
         values = (self._a @ z).tolist()
-        y = sol[n:].tolist()
+        y = sol_l[n:]
         own = rhs[n:].tolist()
         if self._optimal(guess, layout, y, values, own, slack):
-            stationarity = kkt[:n] @ sol - rhs[:n]
-            allowed = ROUNDING * (self._kkt_norm * (size + 1.0) + float(np.abs(rhs[:n]).max()))
-            if float(np.abs(stationarity).max()) <= allowed:
+            c = rhs[:n].tolist()
+            rows = (kkt[:n] @ sol).tolist()
+            stationarity = max(abs(g - ci) for g, ci in zip(rows, c, strict=True))
+            allowed = ROUNDING * (self._kkt_norm * (size + 1.0) + max(map(abs, c)))
+            if stationarity <= allowed:
                 return np.array(z)
             return None
         return self._corrected(guess, layout, y, values, slack)
