@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -197,6 +198,19 @@ def test_a_point_interval_and_a_non_finite_target(variant):
     np.testing.assert_allclose(got.qd, want.qd, atol=atol * (1 + np.abs(want.qd).max()))
     bad = qp.solve(inertia, coupling, np.array([np.nan, 0.0, 0.0]), bounds)
     assert not bad.ok and bad.status != "ActiveSet"
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+@pytest.mark.parametrize("where", ["inertia", "coupling"])
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
+def test_a_non_finite_model_is_never_accepted_by_the_shortcut(variant, bad, where):
+    qp, inertia, coupling, target, bounds = _seeded(variant)
+    inertia, coupling = inertia.copy(), coupling.copy()
+    (inertia if where == "inertia" else coupling)[1, 2] = bad
+    got = qp.solve(inertia, coupling, target, bounds)
+    assert got.status != "ActiveSet"
+    assert not got.ok or math.isfinite(float(got.qd @ got.qd))
 
 
 def test_the_shortcut_off_leaves_the_binding_cycles_to_clarabel():
