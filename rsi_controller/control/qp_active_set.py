@@ -82,7 +82,7 @@ class _Layout:
     act: list[int]  # bound rows in the solve (joint 5's left out when implied)
     implied: bool  # decoupled: joints 2, 3 and 5 at edges, joint 5's row implied
     too_many: bool  # more conditions than variables
-    ix: tuple[IntArray, ...]  # the solve's rows and columns of the full KKT matrix
+    flat: IntArray  # the solve's submatrix of the full KKT matrix, as indices into its ravel
     rows_list: list[int]  # the solve's rows of A = [B; G]
     pick: IntArray  # their right-hand sides in [target, lower, upper]
     pull: FloatArray  # (3,) w_k sign_k of the unmet rows, 0 for the met
@@ -251,7 +251,7 @@ class ActiveSetSolver:
             act=act,
             implied=implied,
             too_many=len(rows) > n,
-            ix=np.ix_(idx, idx),
+            flat=idx[:, None] * self._kkt.shape[1] + idx[None, :],
             rows_list=rows,
             pick=np.array(pick, dtype=np.intp),
             pull=pull,
@@ -276,7 +276,7 @@ class ActiveSetSolver:
             eq_guess[k] = 1 if self._row_price[k] <= 0.0 else -1
             return (tuple(eq_guess), guess[1])
         n = self.n
-        kkt = self._kkt[layout.ix]
+        kkt = self._kkt.ravel()[layout.flat]  # flat indices: a tenth of an np.ix_ pick
         rhs = np.zeros(kkt.shape[0])
         if layout.unmet:
             np.matmul(layout.pull, self.coupling, out=rhs[:n])  # c = B' (w sign), unmet rows
