@@ -22,8 +22,10 @@ a badly conditioned solve is never accepted.  The allowance for rounding scales 
 solution: the unmet rows' pull (slack weight ~1e4-1e6 times the coupling) is many orders above
 ``H z``, and ``z`` comes out of that cancellation with errors of ~1e-9.
 
-Guesses tried, cheapest first: the few active sets that were optimal in recent cycles (a
-saturated slave often alternates between two), then corrections of the most recent one and of
+Guesses tried, cheapest first: the few active sets that were optimal in recent cycles, the
+most recent first, but the one before it first right after a change (a saturated slave often
+alternates between two: on the binding-bounds benchmark this order finds the optimum at the
+first guess in 4 of 5 cycles instead of 7 of 10), then corrections of the most recent one and of
 "nothing binds" where a check failed (primal-dual active set), a few times each.  Anything still
 unverified returns None.
 
@@ -91,10 +93,10 @@ class _Layout:
 class ActiveSetSolver:
     """Verified active-set solves of one variant's QP (see the module docstring)."""
 
-    # Carried from cycle to cycle (control/carry.py): the recent optimal active sets.  The
-    # layouts are a cache of what each guess's index arrays are; the per-solve data is written
-    # by ``solve`` before anything reads it.
-    STEP_STATE = ("_memory",)
+    # Carried from cycle to cycle (control/carry.py): the recent optimal active sets and whether
+    # the last one changed the most recent.  The layouts are a cache of what each guess's index
+    # arrays are; the per-solve data is written by ``solve`` before anything reads it.
+    STEP_STATE = ("_memory", "_changed")
     NOT_STEP_STATE = (
         "n",
         "nb",
@@ -138,6 +140,7 @@ class ActiveSetSolver:
         self._dual_tol = KKT_DUAL_REL_TOL * max(self._weights)
         self._k5 = joint5_slot
         self._memory: list[Guess] = []
+        self._changed = False  # the last remembered set differs from the one before it
         self._layouts: dict[Guess, _Layout] = {}
         self._kkt_norm = 1.0
         self._lower: list[float] = []
@@ -158,8 +161,9 @@ class ActiveSetSolver:
         return self._memory[0] if self._memory else None
 
     def remember(self, guess: Guess) -> None:
-        """``guess`` was optimal this cycle: tried first next cycle."""
+        """``guess`` was optimal this cycle: tried first next cycle (second, after a change)."""
         memory = self._memory
+        self._changed = bool(memory) and guess != memory[0]
         if guess in memory:
             memory.remove(guess)
         memory.insert(0, guess)
@@ -210,7 +214,10 @@ class ActiveSetSolver:
         # failed: only its corrections are new), then the corrections of each failed guess,
         # breadth first (a remembered set is often one correction away), up to the budget.
         free = self.free
-        queue = [g for g in self._memory if not (skip_free and g == free)]
+        memory = self._memory
+        if self._changed:
+            memory = [memory[1], memory[0], *memory[2:]]  # back to the set before the change
+        queue = [g for g in memory if not (skip_free and g == free)]
         if free not in queue:
             queue.append(free)
         seen = set(queue)
