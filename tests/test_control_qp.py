@@ -22,6 +22,9 @@ from rsi_controller.control.limits import (
     LimitArrays,
     braking_speed,
     check_command,
+    clip_increment,
+    clip_velocity,
+    finalize_velocity,
     velocity_bounds,
 )
 
@@ -225,6 +228,26 @@ def test_scalar_loop_matches_the_vectorised_braking_speed():
         v_max = np.minimum(SLAVE.velocity, SLAVE.increment_cap / DT)
         np.testing.assert_allclose(b.upper, np.minimum(np.minimum(v_max, dv), pos_hi), rtol=1e-12)
         np.testing.assert_allclose(b.lower, np.maximum(np.maximum(-v_max, -dv), pos_lo), rtol=1e-12)
+
+
+def test_the_scalar_finalize_is_the_vectorised_clips():
+    """finalize_velocity's one loop is clip_velocity, then clip_increment, to the last bit."""
+    rng = np.random.default_rng(4)
+    odd = [np.nan, np.inf, -np.inf, 0.0, -0.0]
+    for k in range(2000):
+        q = rng.uniform(SLAVE.lower - 0.1, SLAVE.upper + 0.1)
+        qd_prev = rng.uniform(-1.2, 1.2, 6) * SLAVE.velocity * rng.choice([0.01, 1.0])
+        bounds = velocity_bounds(q, qd_prev, SLAVE, DT)
+        want = rng.uniform(-2.0, 2.0, 6) * SLAVE.velocity * rng.choice([1e-3, 0.05, 1.0])
+        want[k % 6] = odd[k % 5] if k % 3 == 0 else bounds.upper[k % 6]  # edges and junk
+        qd, inc, change = finalize_velocity(want, bounds, SLAVE, DT)
+        clipped = clip_velocity(want, bounds)
+        want_inc = clip_increment(clipped * DT, SLAVE)
+        np.testing.assert_array_equal(inc, want_inc)
+        np.testing.assert_array_equal(qd, want_inc / DT)
+        finite = np.isfinite(want)
+        expected = np.abs(want_inc / DT - np.where(finite, want, 0.0)).max()
+        assert change == (math.inf if not finite.all() else expected)
 
 
 def test_driving_at_the_upper_bound_brakes_before_the_position_limit():

@@ -145,14 +145,17 @@ def velocity_bounds(
     pos_hi_flag = [False] * n
     conflict = [False] * n
     sqrt = math.sqrt
+    # Conditional expressions pick what min/max would (ties included), without their calls.
     for i in range(n):
         qi = qs[i]
         qdp = qd_prevs[i]
         a = accs[i]
-        v_max = min(vels[i], caps[i] / dt)
+        vel, cap_rate = vels[i], caps[i] / dt
+        v_max = cap_rate if cap_rate < vel else vel  # min(vel, cap_rate)
         dv = a * dt
-        kin_lo = max(-v_max, qdp - dv)
-        kin_hi = min(v_max, qdp + dv)
+        slower, faster = qdp - dv, qdp + dv
+        kin_lo = slower if slower > -v_max else -v_max  # max(-v_max, slower)
+        kin_hi = faster if faster < v_max else v_max  # min(v_max, faster)
         if kin_lo > kin_hi:
             # A previous velocity above the box: decelerate as hard as allowed.
             kin_lo = kin_hi = qdp - dv if qdp > 0.0 else qdp + dv
@@ -217,15 +220,22 @@ def finalize_velocity(
     qd_out = [0.0] * n
     inc_out = [0.0] * n
     change = 0.0
+    # Conditional expressions instead of min/max calls: the same values (each picks what
+    # min/max would, ties included), without twenty-four builtin calls per cycle.
     for i in range(n):
         want = desired[i]
         if not math.isfinite(want):
             change = math.inf
             want = 0.0
-        v = min(max(want, los[i]), his[i])
-        step = min(max(v * dt, -caps[i]), caps[i])
+        lo, hi, cap = los[i], his[i], caps[i]
+        v = lo if lo > want else want  # max(want, lo)
+        v = hi if hi < v else v  # min(v, hi)
+        step = v * dt
+        step = -cap if -cap > step else step  # max(step, -cap)
+        step = cap if cap < step else step  # min(step, cap)
         v = step / dt
-        change = max(change, abs(v - want))
+        off = abs(v - want)
+        change = off if off > change else change  # max(change, off)
         qd_out[i] = v
         inc_out[i] = step
     return np.array(qd_out), np.array(inc_out), change
