@@ -29,6 +29,9 @@ from rsi_controller.experiments import (
     run_problem,
     sway_inertia_stiffness,
 )
+from rsi_controller.experiments.idle import feedback_travel
+from rsi_controller.experiments.lab import Case, with_controller
+from rsi_controller.experiments.scenarios import hold
 from tests.e2e_helpers import write_cell
 
 RUN_KEYS = {"platform", "links", "slave", "controller", "cycles", "wall_s", "files", "label"}
@@ -118,6 +121,26 @@ def test_fig10_both_gains_dissipate_faster_than_no_control_the_higher_faster(
     assert d["none"]["energy_start_J"] == pytest.approx(d["fast"]["energy_start_J"], rel=1e-6)
     assert m["runs"]["fast"]["controller"]["kd"] == [1000.0, 1000.0, 300.0]
     _check_files(m, out / "fig10")
+
+
+def test_feedback_travel_is_the_whole_motion_of_a_feedback_only_slave(lab: Lab, out: Path) -> None:
+    # Feedback only, no homing, the master at rest, a swing small enough that no bound binds:
+    # every degree the slave moves is the feedback's, so its integrated rate, matched to the
+    # ground truth by IPOC, is the slave's travel a few cycles later (the reply's way to the
+    # drives and the servo's lag).
+    duration = 6.0
+    swing = {"name": "small_swing", "initial": {"platform_xyz_mm": [3.0, -2.0, 0.0]}}
+    cell = with_controller(hold(lab.cell, duration), mode="fb")
+    run = lab.run(Case("fb_small_swing", "feedback only", cell, duration, swing), out / "fb")
+    assert run.metrics["slave"]["saturated_cycles"] == 0
+    travel = feedback_travel(run.result.truth, run.result.recording, lab.cell.slave.cycle_s)
+    moved = run.truth.slave_q - run.truth.slave_q[0]
+    assert travel.shape == moved.shape
+    reach = np.abs(moved).max(axis=0)
+    assert np.degrees(reach[:2]).min() > 1.0  # A1, A2 damp the swing
+    behind = min(np.abs(travel[:-n] - moved[n:]).max() for n in range(1, 8))
+    assert behind < 0.01 * reach[0]
+    assert np.abs(travel - moved).max() > 10 * behind  # the lag is there: the match is no accident
 
 
 def test_unknown_experiment_is_a_clear_error(

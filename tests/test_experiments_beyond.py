@@ -11,7 +11,14 @@ import yaml
 
 from rsi_controller.config import default_cell_path, load_cell
 from rsi_controller.experiments.catalogue import _RUNNERS
-from rsi_controller.experiments.idle import idle_figures, limit_distance, repeated_task, today
+from rsi_controller.experiments.idle import (
+    CarsInARow,
+    car_figures,
+    idle_figures,
+    limit_distance,
+    repeated_task,
+    today,
+)
 from rsi_controller.task_file import load_task
 
 CELL = load_cell(default_cell_path())
@@ -64,3 +71,31 @@ def test_idle_goal_is_judged_after_the_start_transient_and_at_every_instant() ->
     late = idle_figures(t, q)
     assert not late["goal_met"]
     assert late["final_deg"][5] < 2.0
+
+
+def test_car_figures_split_each_car_by_its_start_and_its_feedback() -> None:
+    cars = CarsInARow(Path("cars.yaml"), repeats=3, rest_s=2.0, car_s=10.0, pause_s=4.0)
+    t = np.arange(0.0, cars.start_s(2) + cars.car_s + 1.0, 0.012)
+    q = np.tile(np.radians(CELL.slave.start_pose), (t.size, 1))
+    feedback = np.zeros_like(q)
+    # Per car: how far A1 reaches out, the feedback's part of that, where the car starts from.
+    shapes = [(30.0, 1.0, 0.0), (30.0, -0.5, -0.2), (29.0, 0.0, 0.3)]
+    for car, (reach_deg, fb_deg, offset_deg) in enumerate(shapes):
+        start = cars.start_s(car)
+        during = (t >= start) & (t < start + cars.car_s)
+        shape = np.sin(np.pi * (t[during] - start) / cars.car_s) ** 2  # from rest, and back
+        q[during, 0] = np.radians(offset_deg - reach_deg * shape)
+        feedback[during, 0] = np.radians(fb_deg * shape)
+        feedback[t >= start + cars.car_s, 0] = feedback[during, 0][-1]
+    out = car_figures(t, q, feedback, cars, CELL)
+    lower = np.degrees(CELL.limits.slave.lower[0])
+    a1 = [car[0] for car in out["min_limit_distance_deg_per_car"]]
+    np.testing.assert_allclose(a1, [-30.0 - lower, -30.2 - lower, -28.7 - lower], atol=0.01)
+    # Car 2 reaches as far as car 1, from 0.2 deg nearer the limit; car 3 not as far.
+    assert out["closer_than_first_car_by_deg"] == [{"A1": pytest.approx(0.2, abs=0.01)}, {}]
+    assert out["joints_closer_than_first_car"] == [[1], []]
+    assert not out["goal_met"]
+    start = [car[0] for car in out["start_deviation_deg_per_car"]]
+    assert start == pytest.approx([0.0, -0.2, 0.3], abs=0.01)
+    fb = [car[0] for car in out["feedback_part_at_closest_deg_per_car"]]
+    assert fb == pytest.approx([1.0, -0.5, 0.0], abs=0.01)

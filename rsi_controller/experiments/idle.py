@@ -4,12 +4,16 @@
 ``control/homing.py``, the feedback's integration over the tracker's time,
 ``control/feedback.py``, and its gain at rest, ``control/rest.py``) against the controller
 without them, in the same invocation.  ``benchmarks/idle_hour.py`` runs the idle settings
-through a whole emulated hour (``idle_figures`` is the analysis both use).
+through a whole emulated hour (``idle_figures`` is the analysis both use), and
+``benchmarks/cars_in_a_row.py`` the cars in a row over several seeds (``cars_in_a_row``,
+``car_figures``): one run's car-to-car differences mean something only beside how much the same
+car differs from run to run.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +22,7 @@ import yaml
 from numpy.typing import NDArray
 
 from rsi_controller.analysis import plots
+from rsi_controller.analysis.metrics import open_truth
 from rsi_controller.config import CellConfig
 from rsi_controller.experiments.identify import with_identification
 from rsi_controller.experiments.lab import (
@@ -30,6 +35,7 @@ from rsi_controller.experiments.lab import (
     write_metrics,
 )
 from rsi_controller.experiments.scenarios import DUST_SCENARIO, hold, with_task
+from rsi_controller.recording import LINKS, read_recording
 from rsi_controller.task_file import load_task
 
 FloatArray = NDArray[np.float64]
@@ -204,23 +210,47 @@ def run_idle(lab: Lab, exp_dir: Path) -> dict[str, Any]:
     return write_metrics(exp_dir, out)
 
 
-def _repeated(lab: Lab, exp_dir: Path, short: bool) -> tuple[dict[str, Any], list[str]]:
-    repeats = REPEATS[short]
+@dataclass(frozen=True)
+class CarsInARow:
+    """The repeated task's timing: the rest before the first car, each car's task, the pauses."""
+
+    task_file: Path
+    repeats: int
+    rest_s: float
+    car_s: float
+    pause_s: float
+
+    def start_s(self, car: int) -> float:
+        return self.rest_s + car * (self.car_s + self.pause_s)
+
+    def window(self, t: FloatArray, car: int) -> NDArray[np.bool_]:
+        """The samples of ``car``: its task and the pause after it (the run's end for the last)."""
+        start = self.start_s(car)
+        return np.asarray((t >= start) & (t < start + self.car_s + self.pause_s))
+
+
+def cars_in_a_row(
+    cell: CellConfig, out_dir: Path, repeats: int
+) -> tuple[CarsInARow, dict[str, Case]]:
+    """The cars-in-a-row task written to ``out_dir`` and its three cases: today's controller, the
+    idle settings, the idle settings with the online identification."""
     task_file = repeated_task(
-        lab.cell.task.file, exp_dir / "cars_in_a_row.yaml", repeats, WIDE_LANE_DEG, PAUSE_S
+        cell.task.file, out_dir / "cars_in_a_row.yaml", repeats, WIDE_LANE_DEG, PAUSE_S
     )
     rest = CARS_REST_S
-    cell = _soak(with_task(lab.cell, file=task_file, rest_s=rest))
-    task = load_task(task_file, rest, cell.limits.master)
+    cars_cell = _soak(with_task(cell, file=task_file, rest_s=rest))
+    task = load_task(task_file, rest, cars_cell.limits.master)
+    car_s = (task.duration_s - rest - (repeats - 1) * PAUSE_S) / repeats
+    cars = CarsInARow(task_file, repeats, rest, car_s, PAUSE_S)
     duration = task.duration_s + 2.0
     plant = yaml.safe_load(DUST_SCENARIO.read_text())
     plant.pop("duration_s", None)
     cases = {
-        "today": Case("cars_today", "today", today(cell), duration, plant),
+        "today": Case("cars_today", "today", today(cars_cell), duration, plant),
         "homing": Case(
             "cars_homing",
             IDLE_LABEL,
-            for_idling(with_identification(cell, enabled=False)),
+            for_idling(with_identification(cars_cell, enabled=False)),
             duration,
             plant,
         ),
@@ -229,64 +259,99 @@ def _repeated(lab: Lab, exp_dir: Path, short: bool) -> tuple[dict[str, Any], lis
         "identify": Case(
             "cars_identify",
             CARS_IDENTIFY_LABEL,
-            with_identification(for_idling(cell)),
+            with_identification(for_idling(cars_cell)),
             duration,
             plant,
         ),
     }
-    runs: dict[str, CaseRun] = {k: lab.run(c, exp_dir) for k, c in cases.items()}
-    period = (task.duration_s - rest - (repeats - 1) * PAUSE_S) / repeats
-    out: dict[str, Any] = {
-        "task": task_file.name,
-        "repeats": repeats,
-        "lane_deg": WIDE_LANE_DEG,
-        "pause_s": PAUSE_S,
-        "rest_before_first_s": rest,
-        "duration_s": duration,
-        "plant": DUST_SCENARIO.name,
-        "runs": {},
+    return cars, cases
+
+
+def feedback_travel(truth_path: Path, recording: Path, cycle_s: float) -> FloatArray:
+    """Per ground-truth sample and slave joint: how far (rad) the feedback has moved the joint
+    since the run's start (its commanded rate integrated over the cycles up to that sample,
+    matched by IPOC).  What is left of a joint's motion is the feedforward's and the homing's."""
+    with open_truth(truth_path) as truth:
+        at = np.asarray(truth["slave_ipoc"], dtype=np.int64)
+    _, rows = read_recording(recording)
+    slave = rows[rows["link"] == LINKS.index("slave")]
+    order = np.argsort(slave["ipoc"], kind="stable")
+    ipoc = slave["ipoc"][order].astype(np.int64)
+    travel = np.cumsum(slave["qd_feedback"][order] * cycle_s, axis=0)
+    k = np.searchsorted(ipoc, at, side="right") - 1
+    out = np.where(k[:, None] >= 0, travel[np.maximum(k, 0)], 0.0)
+    return np.asarray(out, dtype=float)
+
+
+def car_figures(
+    t: FloatArray, slave_q: FloatArray, feedback: FloatArray, cars: CarsInARow, cell: CellConfig
+) -> dict[str, Any]:
+    """Per car (deg): the closest approach to a soft limit per joint, which later cars come
+    closer than the first and by how much, the slave's deviation from its start pose as the car
+    starts, and, at each joint's closest approach, the part of its motion since the car's
+    start that the feedback made (``feedback``: ``feedback_travel``)."""
+    dist = np.degrees(limit_distance(slave_q, cell))
+    q, fb = np.degrees(slave_q), np.degrees(feedback)
+    per_car, start_dev, fb_share, a6_travel = [], [], [], []
+    for i in range(cars.repeats):
+        sel = np.flatnonzero(cars.window(t, i))
+        first, worst = sel[0], sel[np.argmin(dist[sel], axis=0)]
+        per_car.append(dist[sel].min(axis=0).round(3).tolist())
+        start_dev.append((q[first] - q[0]).round(3).tolist())
+        fb_share.append((fb[worst, range(6)] - fb[first]).round(3).tolist())
+        moving = (t >= cars.start_s(i)) & (t < cars.start_s(i) + cars.car_s)
+        a6_travel.append(round(float(np.sum(np.abs(np.diff(q[moving, 5])))), 1))
+    ref = np.asarray(per_car[0])
+    closer = [
+        {f"A{j + 1}": round(float(ref[j] - car[j]), 3) for j in range(6) if car[j] < ref[j] - 1e-3}
+        for car in per_car[1:]
+    ]
+    return {
+        "min_limit_distance_deg_per_car": per_car,
+        "joints_closer_than_first_car": [[int(k[1:]) for k in c] for c in closer],
+        "closer_than_first_car_by_deg": closer,
+        "start_deviation_deg_per_car": start_dev,
+        "feedback_part_at_closest_deg_per_car": fb_share,
+        "a6_travel_deg_per_car": a6_travel,
+        "final_deviation_deg": np.abs(q[-1] - q[0]).round(3).tolist(),
+        "goal_met": not any(closer),
     }
-    for k, r in runs.items():
-        t = r.truth.t
-        dist = np.degrees(limit_distance(r.truth.slave_q, cell))
-        per_car = []
-        for i in range(repeats):
-            start = rest + i * (period + PAUSE_S)
-            sel = (t >= start) & (t < start + period + PAUSE_S)
-            per_car.append(dist[sel].min(axis=0).round(3).tolist())
-        first = np.asarray(per_car[0])
-        closer = [
-            [j + 1 for j in range(6) if per_car[i][j] < first[j] - 1e-3] for i in range(1, repeats)
-        ]
-        a6 = np.degrees(r.truth.slave_q[:, 5])
-        travel = []
-        for i in range(repeats):
-            start = rest + i * (period + PAUSE_S)
-            sel = (t >= start) & (t < start + period)
-            travel.append(round(float(np.sum(np.abs(np.diff(a6[sel])))), 1))
-        out["runs"][k] = {
-            "label": r.case.label,
-            "min_limit_distance_deg_per_car": per_car,
-            "joints_closer_than_first_car": closer,
-            "a6_travel_deg_per_car": travel,
-            "final_deviation_deg": np.degrees(np.abs(r.truth.slave_q[-1] - r.truth.slave_q[0]))
-            .round(3)
-            .tolist(),
-            "platform": r.metrics["platform"],
-            "goal_met": not any(closer),
-            "entry": lab.entry(r, exp_dir),
-        }
+
+
+def cars_run_figures(run: CaseRun, cars: CarsInARow, cell: CellConfig) -> dict[str, Any]:
+    """``car_figures`` of one run, with its label and platform figures."""
+    feedback = feedback_travel(run.result.truth, run.result.recording, cell.slave.cycle_s)
+    figures = car_figures(run.truth.t, run.truth.slave_q, feedback, cars, cell)
+    return {"label": run.case.label, **figures, "platform": run.metrics["platform"]}
+
+
+def _repeated(lab: Lab, exp_dir: Path, short: bool) -> tuple[dict[str, Any], list[str]]:
+    cars, cases = cars_in_a_row(lab.cell, exp_dir, REPEATS[short])
+    runs: dict[str, CaseRun] = {k: lab.run(c, exp_dir) for k, c in cases.items()}
+    out: dict[str, Any] = {
+        "task": cars.task_file.name,
+        "repeats": cars.repeats,
+        "lane_deg": WIDE_LANE_DEG,
+        "pause_s": cars.pause_s,
+        "rest_before_first_s": cars.rest_s,
+        "duration_s": next(iter(cases.values())).duration_s,
+        "plant": DUST_SCENARIO.name,
+        "runs": {
+            k: {**cars_run_figures(r, cars, lab.cell), "entry": lab.entry(r, exp_dir)}
+            for k, r in runs.items()
+        },
+    }
     fig = plots.joints_figure(
         [(c.label, runs[k].truth.t, runs[k].truth.slave_q) for k, c in cases.items()],
         exp_dir / "cars_slave_joints.png",
-        f"Slave joints, {repeats} cars in a row (lanes +-{WIDE_LANE_DEG:g} deg, model error)",
+        f"Slave joints, {cars.repeats} cars in a row (lanes +-{WIDE_LANE_DEG:g} deg, model error)",
         lab.cell.limits.slave,
     ).name
     plat = plots.platform_figure(
         [(c.label, runs[k].truth) for k, c in cases.items()],
         exp_dir / "cars_platform.png",
-        f"Platform, {repeats} cars in a row (model error)",
-        mark_t=rest,
+        f"Platform, {cars.repeats} cars in a row (model error)",
+        mark_t=cars.rest_s,
     ).name
     return out, [fig, plat]
 
@@ -294,6 +359,11 @@ def _repeated(lab: Lab, exp_dir: Path, short: bool) -> tuple[dict[str, Any], lis
 __all__ = [
     "IDLE_CLAIM",
     "IDLE_SETTINGS",
+    "CarsInARow",
+    "car_figures",
+    "cars_in_a_row",
+    "cars_run_figures",
+    "feedback_travel",
     "for_idling",
     "idle_figures",
     "limit_distance",
