@@ -36,6 +36,14 @@ def test_cars_in_a_row_is_a_valid_task_with_wider_lanes_and_pauses(tmp_path: Pat
     start = list(CELL.master.start_pose)
     for t0 in (0.0, one.duration_s + 20.0, 2 * (one.duration_s + 20.0)):
         np.testing.assert_allclose(three.sample(t0)[0], start, atol=1e-9)
+    # And each car is the same motion as the first, every 12 ms of it.
+    t = np.arange(0.0, one.duration_s, 0.012)
+    first = np.array([three.sample(x)[0] for x in t])
+    assert np.degrees(np.ptp(first[:, 0])) == pytest.approx(16.0)  # the lanes are in it
+    for car in (1, 2):
+        offset = car * (one.duration_s + 20.0)
+        again = np.array([three.sample(offset + x)[0] for x in t])
+        np.testing.assert_allclose(again, first, atol=1e-9)
 
 
 def test_limit_distance_is_to_the_nearer_soft_limit() -> None:
