@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import select as select_module
 import socket
 import subprocess
 import sys
@@ -22,7 +23,8 @@ from e2e_helpers import write_cell
 from test_service_runtime import krc_packet, replies
 
 from rsi_controller.config import ConfigError, load_cell
-from rsi_controller.service.poll_window import EARLY_LIMIT_S, PollWindow
+from rsi_controller.service import poll_window
+from rsi_controller.service.poll_window import EARLY_LIMIT_S, TIMER_SLACK_S, PollWindow
 from rsi_controller.service.runtime import Service
 
 #: The socket shell's fixture: a service on free loopback ports and a KRC socket.
@@ -123,6 +125,89 @@ def test_the_camera_is_served_in_the_window(service):
     finally:
         cam.close()
     assert svc.core.estimator.frames == 1
+
+
+class SleepingSelect:
+    """``select`` for the window on a :class:`SteppingClock`: what is readable now is reported
+    at once; a wait with nothing to read passes its whole timeout on the clock (the kernel
+    sleep, without the wall clock)."""
+
+    POLLIN = select_module.POLLIN
+    poll = staticmethod(select_module.poll)
+
+    def __init__(self, clock: SteppingClock) -> None:
+        self.clock = clock
+
+    def select(self, r, w, x, timeout):  # type: ignore[no-untyped-def]
+        ready = select_module.select(r, w, x, 0)
+        if not any(ready):
+            self.clock.t += timeout
+        return ready
+
+
+TRACKING_FRAME = (
+    b"fr 7\r\nts 1.000000\r\n6d 1 [1 1.000][1.000 2.000 3.000]"
+    b"[1.000000 0.000000 0.000000 0.000000 1.000000 0.000000 0.000000 0.000000 1.000000]\r\n"
+)
+
+
+def test_a_frame_before_the_window_opens_does_not_start_the_polling_early(service, monkeypatch):
+    # The timer fires TIMER_SLACK_S before the opening and the window waits in the kernel until
+    # then; a tracking frame that ends that wait is served, and the wait goes on: polling from
+    # the frame on would spin up to EARLY_LIMIT_S + lead + tail instead of lead + tail.
+    svc, _, cell = service
+    clock = SteppingClock(step_s=1e-5)
+    monkeypatch.setattr(poll_window, "select", SleepingSelect(clock))
+    window = window_of(svc, clock)
+    window.note_arrival("slave", clock(), b"")
+    opens_at = window.next_due(clock.t) - LEAD_S
+    clock.t = opens_at - TIMER_SLACK_S
+    cam = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    cam.bind(("127.0.0.1", 0))
+    try:
+        cam.sendto(TRACKING_FRAME, ("127.0.0.1", cell.camera.listen_port))
+        time.sleep(0.01)
+        before = clock.readings
+        assert window.run(opens_at, svc._on_krc_readable, svc._on_camera_readable)
+    finally:
+        cam.close()
+    assert svc.core.estimator.frames == 1  # served while waiting
+    assert window.counters.expired == 1  # no KRC packet came
+    assert clock.readings - before <= (LEAD_S + TAIL_S) / clock.step_s + 10
+
+
+def test_a_packet_before_the_window_opens_is_answered_and_ends_the_window(service, monkeypatch):
+    svc, krc, cell = service
+    clock = SteppingClock()
+    monkeypatch.setattr(poll_window, "select", SleepingSelect(clock))
+    window = window_of(svc, clock)
+    window.note_arrival("slave", clock(), b"")
+    opens_at = window.next_due(clock.t) - LEAD_S
+    clock.t = opens_at - TIMER_SLACK_S
+    krc.sendto(krc_packet(1000, cell.slave.start_pose), ("127.0.0.1", cell.slave.listen_port))
+    time.sleep(0.01)
+    assert window.run(opens_at, svc._on_krc_readable, svc._on_camera_readable)
+    assert replies(krc) == [1000]
+    assert (window.counters.answered, window.counters.expired) == (1, 0)
+    assert clock.t < opens_at  # nothing left to wait for: back to the event loop at once
+
+
+def test_a_window_reached_after_its_end_warms_and_polls_nothing(service):
+    # The loop was held up past the window (a stall elsewhere): its packets are the event
+    # loop's; a warm-up then would be CPU spent for nothing while the loop is behind.
+    svc, _, _ = service
+    clock = SteppingClock()
+    warmed: list[str] = []
+    window = dataclasses.replace(window_of(svc, clock), warm=lambda n, d: warmed.append(n))
+    window.note_arrival("master", clock(), b"")
+    window.note_arrival("slave", clock(), b"")
+    opens_at = window.next_due(clock.t) - LEAD_S
+    clock.t = opens_at + LEAD_S + TAIL_S + 0.001
+    before = clock.readings
+    assert window.run(opens_at, svc._on_krc_readable, svc._on_camera_readable)
+    assert warmed == []
+    assert window.counters.expired == 1
+    assert clock.readings - before <= 5
 
 
 def test_no_window_for_a_link_that_stopped_streaming_nor_before_one_streams(service):

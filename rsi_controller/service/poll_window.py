@@ -162,19 +162,29 @@ class PollWindow:
             poller.register(fd, select.POLLIN)
         c = self.counters
         c.windows += 1
-        if now < opens_at:
-            # Not yet: wait in the kernel (a packet that comes now is taken at once). select
-            # takes microseconds; poll whole milliseconds, rounded down here (spun the rest).
-            fds = [*by_fd, self.camera_fd]
-            if max(fds) < _SELECT_FD_LIMIT:
+        # Not yet: wait in the kernel (a packet that comes now is taken at once). A datagram
+        # that ends the wait early (a tracking frame, a packet of a link out of phase, junk)
+        # is served and the wait goes on: the busy polling starts at the opening, never
+        # earlier, so the window's spin stays within lead + tail.
+        fds = [*by_fd, self.camera_fd]
+        while waiting and now < opens_at:
+            if max(fds) < _SELECT_FD_LIMIT:  # select takes microseconds
                 readable = select.select(fds, [], [], opens_at - now)[0]
                 ready = [(fd, select.POLLIN) for fd in readable]
-            else:
+            else:  # poll whole milliseconds, rounded down (spun the rest)
                 ready = poller.poll(math.floor(1e3 * (opens_at - now)))
-            self._serve(ready, by_fd, on_krc, on_camera, waiting)
             later = self.clock()
             c.blocked_s += later - now
-            now = later
+            if not ready:
+                now = later
+                break
+            self._serve(ready, by_fd, on_krc, on_camera, waiting)
+            now = self.clock()
+        if waiting and now >= closes_at:
+            # The loop came to this window after its end (a stall elsewhere): its packets are
+            # the event loop's; no warm-up or polling for a window that is over.
+            c.expired += 1
+            return True
         start, cpu_start = now, time.thread_time()
         serving = serving_cpu = 0.0
 
