@@ -50,6 +50,7 @@ def write_cell(
     task_source: str = "stream",
     correction_mode: str = "relative",
     stroke_half_s: float = 2.5,
+    realtime: dict[str, object] | None = None,
 ) -> CellConfig:
     """A copy of the default cell in ``tmp`` on free ports; ``task`` "stroke" (short) or "default"."""
     data = yaml.load(default_cell_path().read_text(), Loader=yaml.CSafeLoader)
@@ -76,6 +77,7 @@ def write_cell(
     # Link silence is judged on the wall clock; on a shared VM a lockstep emulator can pause for a
     # few hundred ms, so tests that do not test link loss allow ~1 s (link-loss tests pass 25).
     data["safety"].update({"link_silent_cycles": 80, **(safety or {})})
+    data["service"]["realtime"].update(realtime or {})
     path = tmp / "cell.yaml"
     path.write_text(yaml.dump(data, Dumper=yaml.CSafeDumper, sort_keys=False))
     return load_cell(path)

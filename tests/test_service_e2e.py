@@ -291,8 +291,18 @@ def test_malformed_burst_does_not_stop_valid_replies(tmp_path: Path):
     assert result.controller["state"] == "stopped"
 
 
+#: SCHED_FIFO for the realtime run, where permitted (without, both run time-shared, as before):
+#: the KRCs are machines of their own, above the service, and the service runs as deployed.
+#: Time-shared on a loaded 2-core machine both waited milliseconds for a CPU (the service's
+#: reply thread 2-7 ms per cycle on the run queue) and the KRCs counted up to 99 of their
+#: Timeout of 100 late replies in one run, the poll window on or off; with both SCHED_FIFO, none
+#: in 20 runs beside a busy loop (docs/design.md section 6).
+SERVICE_FIFO, KRC_FIFO = 70, 72
+
+
 def test_sigterm_ramps_down_and_sends_stop(tmp_path: Path):
-    cell = write_cell(tmp_path, rest_s=0.5)
+    cell = write_cell(tmp_path, rest_s=0.5, realtime={"sched_fifo_priority": SERVICE_FIFO})
+    assert cell.service.realtime.poll_lead_ms > 0  # the cell's default: the window is on
     env = dict(os.environ, PYTHONPATH=str(REPO))
     controller = subprocess.Popen(
         [
@@ -333,6 +343,8 @@ def test_sigterm_ramps_down_and_sends_stop(tmp_path: Path):
                 "20",
                 "--summary",
                 str(summary),
+                "--rt-priority",
+                str(KRC_FIFO),
             ],
             cwd=REPO,
             env=env,
