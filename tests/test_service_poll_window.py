@@ -233,7 +233,7 @@ def test_a_timer_that_fires_far_too_early_does_nothing(service):
 
 def test_the_window_is_configured_in_the_cell_and_bounded(tmp_path: Path) -> None:
     cell = write_cell(tmp_path)
-    assert cell.service.realtime.poll_lead_ms == 0.0  # off by default (docs/design.md)
+    assert cell.service.realtime.poll_lead_ms == 0.3  # on by default (docs/design.md)
     assert cell.service.realtime.poll_tail_ms == 0.5
     data = yaml.safe_load(cell.source.read_text())
     data["service"]["realtime"]["poll_lead_ms"] = 5.0  # more than the bound: refused

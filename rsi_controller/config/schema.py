@@ -200,7 +200,7 @@ class RealtimeConfig:
     event_loop: Literal["uvloop", "asyncio"] = "uvloop"
     # The socket poll window around the instant the next KRC packet is due
     # (service/poll_window.py): open this long before (0: off), close this long after.
-    poll_lead_ms: float = 0.0  # off by default: see docs/design.md section 6
+    poll_lead_ms: float = 0.3  # docs/design.md section 6
     poll_tail_ms: float = 0.5
     poll_warm: bool = True  # parse and encode the last packet once as the window opens
 

@@ -435,7 +435,7 @@ def _service(top: _Section, base: Path) -> ServiceConfig:
         lock_memory=rt.get("lock_memory", _bool, True),
         cpu_dma_latency=rt.get("cpu_dma_latency", _bool, True),
         event_loop=rt.get("event_loop", _choice("uvloop", "asyncio"), "uvloop"),
-        poll_lead_ms=rt.get("poll_lead_ms", _float(0.0, 1.0), 0.0),
+        poll_lead_ms=rt.get("poll_lead_ms", _float(0.0, 1.0), 0.3),
         poll_tail_ms=rt.get("poll_tail_ms", _float(0.0, 1.0), 0.5),
         poll_warm=rt.get("poll_warm", _bool, True),
     )

@@ -25,7 +25,9 @@ the event loop as before. The camera socket is served in the window too.
 
 The loop's timer that starts a window has a resolution of about a millisecond, so it is asked
 for ``TIMER_SLACK_S`` early, and the rest of the time to the window is a blocking ``select`` on
-the same sockets: a packet that comes then is still answered at once, and no CPU is spent.
+the same sockets: a packet that comes then is still answered at once, and no CPU is spent. A
+datagram that ends that wait early is served and the wait goes on (the polling never starts
+before the opening); a window the loop reaches only after its end does nothing.
 """
 
 from __future__ import annotations
