@@ -201,7 +201,8 @@ service:
     cpu_dma_latency: true       # hold /dev/cpu_dma_latency at 0 while running, when permitted
     event_loop: uvloop          # uvloop | asyncio (uvloop falls back to asyncio if not installed)
     # Poll the sockets busily from poll_lead_ms before the next KRC packet is due until it is
-    # answered or poll_tail_ms after (0: off); the CPU cost is in the summary (poll_window).
+    # answered or poll_tail_ms after (0: off), under SCHED_FIFO only; the CPU cost is in the
+    # summary (poll_window).
     poll_lead_ms: 0.3           # measured in docs/design.md section 6
     poll_tail_ms: 0.5
     poll_warm: true             # parse and encode the last packet once as the window opens

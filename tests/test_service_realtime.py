@@ -11,7 +11,12 @@ import sys
 import pytest
 
 from rsi_controller.config import ConfigError, default_cell_path, load_cell
-from rsi_controller.service.realtime import CPU_DMA_LATENCY, RealtimeSetup, event_loop_choice
+from rsi_controller.service.realtime import (
+    CPU_DMA_LATENCY,
+    RealtimeSetup,
+    _poll_window,
+    event_loop_choice,
+)
 
 CELL = load_cell(default_cell_path())
 
@@ -31,7 +36,14 @@ def test_each_item_is_reported_once_with_what_was_granted() -> None:
         setup.close()
     assert [e for e, _ in lines] == ["realtime"]
     fields = lines[0][1]
-    for item in ("lock_memory", "cpu_dma_latency", "cpu_affinity", "sched_fifo", "gc_freeze"):
+    for item in (
+        "lock_memory",
+        "cpu_dma_latency",
+        "cpu_affinity",
+        "sched_fifo",
+        "poll_window",
+        "gc_freeze",
+    ):
         report = fields[item]
         assert report.get("asked", True) is False or isinstance(report["granted"], bool)
         if report.get("asked", True) and not report["granted"]:
@@ -42,6 +54,43 @@ def test_each_item_is_reported_once_with_what_was_granted() -> None:
     dma = fields["cpu_dma_latency"]
     assert dma["granted"] == os.access(CPU_DMA_LATENCY, os.W_OK)
     assert fields["level"] == ("warning" if fields["denied"] else "info")
+
+
+def test_the_poll_window_runs_only_under_sched_fifo(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The default cell (time-shared, the window configured) runs no window and warns of
+    nothing; a cell that asks for SCHED_FIFO gets the window exactly when SCHED_FIFO is granted
+    (a refusal is a warning); and run_service arms the window only when the set-up granted it."""
+    assert _poll_window(0.3, {"granted": True, "priority": 80}) == {"granted": True, "lead_ms": 0.3}
+    refused = _poll_window(0.3, {"granted": False, "why": "EPERM"})
+    assert refused["asked"] is True and refused["granted"] is False and refused["why"]
+    assert _poll_window(0.3, {"asked": False})["asked"] is False
+    assert _poll_window(0.0, {"granted": True, "priority": 80}) == {"asked": False}
+    lines: list[tuple[str, dict]] = []
+    cell = cell_with(lock_memory=False, gc_freeze=False, event_loop="asyncio")
+    assert cell.service.realtime.poll_lead_ms > 0 and cell.service.realtime.sched_fifo_priority == 0
+    setup = RealtimeSetup(cell)
+    try:
+        report = setup.apply(lambda event, **fields: lines.append((event, fields)))
+    finally:
+        setup.close()
+    assert report["poll_window"]["granted"] is False
+    assert "poll_window" not in lines[0][1]["denied"]
+    # The service itself, time-shared: no window in its final summary. (Imported here: another
+    # test's subprocess imports this module without tests/ on its path.)
+    from e2e_helpers import write_cell
+
+    source = write_cell(tmp_path).source
+    script = (
+        "from rsi_controller.config import load_cell\n"
+        "from rsi_controller.service import runtime\n"
+        f"final = runtime.run_service(load_cell({str(source)!r}), max_duration_s=0.3)\n"
+        "print('WINDOW', 'poll_window' in final)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "WINDOW False" in proc.stdout
 
 
 def test_the_event_loop_falls_back_to_asyncio_only_without_uvloop() -> None:

@@ -199,7 +199,8 @@ class RealtimeConfig:
     cpu_dma_latency: bool = True  # hold /dev/cpu_dma_latency at 0 when permitted
     event_loop: Literal["uvloop", "asyncio"] = "uvloop"
     # The socket poll window around the instant the next KRC packet is due
-    # (service/poll_window.py): open this long before (0: off), close this long after.
+    # (service/poll_window.py): open this long before (0: off), close this long after; it runs
+    # only when the realtime set-up granted SCHED_FIFO (service/realtime.py).
     poll_lead_ms: float = 0.3  # docs/design.md section 6
     poll_tail_ms: float = 0.5
     poll_warm: bool = True  # parse and encode the last packet once as the window opens

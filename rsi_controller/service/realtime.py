@@ -23,6 +23,11 @@ the ``realtime`` line, with what was asked, what was granted and why not:
   load average 5: the reply path 16 ms in ``futex`` while the recorder's thread, nice 10, was
   runnable and got 10 ms of CPU in 90). One below: the reply path still preempts them on a
   shared core.
+* ``poll_window``: the poll window before each KRC packet is due (``poll_lead_ms``,
+  service/poll_window.py) runs only with SCHED_FIFO granted. Its spin is bounded, but
+  time-shared it takes the CPU from whatever shares the core, and on a machine where the packet's
+  sender shares it too the worst runs had more late replies with the window on (docs/design.md
+  section 6); under SCHED_FIFO on the sensor PC it holds nobody up.
 * ``switch_interval``: ``sys.setswitchinterval`` 0.5 ms while running (given back on close): a
   thread holding the GIL keeps it up to that long before the waiting reply path may take it
   (5 ms by default, almost half a 12 ms cycle).
@@ -115,6 +120,7 @@ class RealtimeSetup:
             )
         else:
             report["helper_threads"] = {"asked": False}
+        report["poll_window"] = _poll_window(rt.poll_lead_ms, report["sched_fifo"])
         self._switch_interval_was = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         report["switch_interval"] = {
@@ -156,6 +162,21 @@ class RealtimeSetup:
         if self._switch_interval_was is not None:
             sys.setswitchinterval(self._switch_interval_was)
             self._switch_interval_was = None
+
+
+def _poll_window(lead_ms: float, sched_fifo: dict[str, Any]) -> dict[str, Any]:
+    """Whether the poll window may run: configured, and the reply path under SCHED_FIFO. Not
+    asked when SCHED_FIFO was not asked either (the time-shared default cell), so that is no
+    warning; asked and refused with SCHED_FIFO refused."""
+    if lead_ms <= 0:
+        return {"asked": False}
+    if sched_fifo.get("granted"):
+        return {"granted": True, "lead_ms": lead_ms}
+    return {
+        "asked": bool(sched_fifo.get("asked", True)),
+        "granted": False,
+        "why": "runs only under SCHED_FIFO (time-shared, its spin takes the CPU from others)",
+    }
 
 
 def _helper_threads_to_fifo(priority: int) -> dict[str, Any]:

@@ -114,6 +114,8 @@ class Service:
         self.socks: dict[str, socket.socket] = {}
         self.camera_sock: socket.socket | None = None
         self.poll_window: PollWindow | None = None  # set up by run() when configured
+        # run_service clears it when the realtime set-up did not grant the window (no SCHED_FIFO).
+        self.poll_window_allowed = True
         self._window_timer: asyncio.TimerHandle | None = None
         self._stop_requested_at: float | None = None
         self._terminal_at: float | None = None
@@ -454,7 +456,7 @@ class Service:
         assert self.camera_sock is not None
         loop.add_reader(self.camera_sock.fileno(), self._on_camera_readable)
         rt = self.cell.service.realtime
-        if rt.poll_lead_ms > 0:
+        if rt.poll_lead_ms > 0 and self.poll_window_allowed:
             self.poll_window = PollWindow(
                 lead_s=rt.poll_lead_ms / 1e3,
                 tail_s=rt.poll_tail_ms / 1e3,
@@ -581,7 +583,7 @@ def run_service(
             service._log("recording", path=str(recorder.path))
         service.open()
         setup = RealtimeSetup(cell)
-        setup.apply(service._log)
+        service.poll_window_allowed = bool(setup.apply(service._log)["poll_window"].get("granted"))
         loop_factory, _ = event_loop_choice(cell.service.realtime.event_loop)
         try:
             with asyncio.Runner(loop_factory=loop_factory) as runner:
