@@ -6,8 +6,8 @@ Run: python3 benchmarks/compensator_sections.py [--steps N] [--cpu K] [--default
 Runs the binding-bounds case of ``bench_compensator.py`` (slave limits at ``BINDING_FRACTION``;
 ``--default``: the default task's limits) and times, in every step, each part of it: the model's
 blocks, the velocity bounds, the feedback, the QP (its model set-up, the variable box, the closed
-form, the active-set search and its evaluations, the result with the feedback's share), the
-limits last (clip, check) and the identifier's record.  Each part is wrapped in a
+form, the active-set search, its evaluations and its dual search, the result with the feedback's
+share), the limits last (clip, check) and the identifier's record.  Each part is wrapped in a
 ``perf_counter_ns`` pair, about 0.3 us a part: the step's total here is a little above the
 benchmark's.  Prints and saves the per-step median and p99 of each part (us; wall clock: on a
 shared machine the p99 includes other processes' turns, the medians are the parts' own cost),
@@ -65,6 +65,12 @@ PARTS: tuple[tuple[Any, str, str], ...] = (
     (feedforward.MomentumQp, "_closed_form", "  closed form"),
     (qp_active_set.ActiveSetSolver, "solve", "  active-set search"),
     (qp_active_set.ActiveSetSolver, "_evaluate", "    its evaluations"),
+    # (a tree before the dual active-set search has none: its guesses' time again)
+    (
+        qp_active_set.ActiveSetSolver,
+        "_search" if hasattr(qp_active_set.ActiveSetSolver, "_search") else "_evaluate",
+        "    the dual search",
+    ),
     (feedforward.MomentumQp, "_result", "  result"),
     (feedforward.MomentumQp, "min_energy", "    the feedback's share"),
     (compensator.Compensator, "_finish", "limits last"),

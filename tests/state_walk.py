@@ -28,11 +28,12 @@ QP_BUFFERS = frozenset(("_p_data", "_a_data", "_b", "_h", "_coupling", "_kkt", "
                         "_kkt_rhs2"))  # fmt: skip
 
 #: The active-set shortcut's per-solve data, written by each solve before it is read (the
-#: cycle's model too: its inertia, coupling and equality-only KKT, views of its KKT matrix), and
-#: its cache of each guess's index arrays (a pure function of the guess).
+#: cycle's model too: its inertia, coupling and equality-only KKT, views of its KKT matrix; the
+#: guesses' solves its search starts from), and its cache of each guess's index arrays (a pure
+#: function of the guess).
 ACTIVE_SET_SCRATCH = frozenset(("_a", "_kkt", "_edges", "_kkt_norm", "_lower", "_upper",
                                 "_target", "_point", "_row_price", "_layouts", "inertia",
-                                "coupling", "equality_kkt"))  # fmt: skip
+                                "coupling", "equality_kkt", "_tried"))  # fmt: skip
 
 
 #: Values compared by ``==`` and nothing else, by exact type: the bulk of a graph's leaves.

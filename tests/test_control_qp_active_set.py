@@ -36,6 +36,22 @@ def reference_qp(variant: str, slack_weight: float, rotation_weight: float) -> M
     return qp
 
 
+def searched(qp: MomentumQp) -> collections.Counter[str]:
+    """Counts, on ``qp``'s active-set solver, how often its search ran and found the optimum."""
+    counts: collections.Counter[str] = collections.Counter()
+    active = qp._active
+    search = active._search
+
+    def counted(budget: int):  # type: ignore[no-untyped-def]
+        found = search(budget)
+        counts["ran"] += 1
+        counts["found"] += found is not None
+        return found
+
+    active._search = counted  # type: ignore[method-assign]
+    return counts
+
+
 def scaled_slave_limits(fraction: float, variant: str = "decoupled"):  # type: ignore[no-untyped-def]
     sl = CELL.limits.slave
     slave = dataclasses.replace(
@@ -80,14 +96,17 @@ def test_the_compensator_along_the_task_with_binding_bounds_matches_clarabel(
         statuses[got.status] += 1
         assert got.ok and want.ok, (got.status, want.status)
         # The shortcuts are exact to rounding; Clarabel at the controller's tolerances (no
-        # iterative refinement) is off by up to ~5e-5 rad/s on these problems.
-        atol = SHORTCUT_ATOL if got.status in ("ActiveSet", "ClosedForm") else CLARABEL_ATOL
+        # iterative refinement) is off by up to ~5e-5 rad/s on these problems, and so is the
+        # reference where it only reached reduced accuracy ("AlmostSolved").
+        exact = got.status in ("ActiveSet", "ClosedForm") and want.status == "Solved"
+        atol = SHORTCUT_ATOL if exact else CLARABEL_ATOL
         np.testing.assert_allclose(got.qd, want.qd, atol=atol, rtol=0)
         scale = 1.0 + float(np.abs(target).max())
         np.testing.assert_allclose(got.unmet, want.unmet, atol=10 * atol * scale, rtol=0)
         return got
 
     comp.qp.solve = compared  # type: ignore[method-assign]
+    search = searched(comp.qp)
     dt = cell.slave.cycle_s
     q, qd = np.array(cell.slave.start_pose), np.zeros(6)
     comp.reset(q)
@@ -107,7 +126,12 @@ def test_the_compensator_along_the_task_with_binding_bounds_matches_clarabel(
         - statuses["reference at default tolerances"]
     )
     assert binding > 200, statuses
-    assert statuses["Solved"] + statuses["AlmostSolved"] < 0.1 * binding, statuses
+    # Where the remembered sets miss, the search finds the optimum; Clarabel gets only the
+    # cycles it gave up on (every one of them searched first).
+    clarabel = statuses["Solved"] + statuses["AlmostSolved"]
+    assert search["found"] > 0, (statuses, search)
+    assert clarabel == search["ran"] - search["found"], (statuses, search)
+    assert clarabel < 0.03 * binding, (statuses, search)
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
@@ -139,6 +163,105 @@ def test_random_bounded_problems_match_clarabel(variant):
         atol = SHORTCUT_ATOL if got.status in ("ActiveSet", "ClosedForm") else CLARABEL_ATOL
         np.testing.assert_allclose(got.qd, want.qd, atol=atol * (1 + np.abs(want.qd).max()))
     assert statuses["ActiveSet"] > 0, statuses
+
+
+def random_binding_problem(
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, CycleBounds]:
+    """A QP with tight boxes and a target far beyond them: several bounds bind, rows go unmet."""
+    x = rng.normal(size=(6, 6))
+    inertia = x @ x.T + 0.5 * np.eye(6)
+    coupling = rng.normal(size=(3, 6)) * 20.0
+    centre = rng.uniform(-0.05, 0.05, 6)
+    half = rng.uniform(0.005, 0.05, 6)
+    target = rng.normal(size=3) * rng.choice([1.0, 5.0, 20.0])
+    return inertia, coupling, target, box(centre - half, centre + half)
+
+
+def nearby(
+    rng: np.random.Generator, problem: tuple[np.ndarray, np.ndarray, np.ndarray, CycleBounds]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, CycleBounds]:
+    """The problem a little changed, as from one cycle to the next in a sudden move: another
+    target and boxes moved by a fraction of their width, the model nearly the same."""
+    inertia, coupling, target, bounds = problem
+    shift = 0.3 * (bounds.upper - bounds.lower) * rng.uniform(-1, 1, 6)
+    return (
+        inertia + 0.01 * np.diag(rng.random(6)),
+        coupling + 0.2 * rng.normal(size=(3, 6)),
+        target + 0.5 * np.abs(target).max() * rng.normal(size=3),
+        box(bounds.lower + shift, bounds.upper + shift),
+    )
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_the_search_finds_the_optimum_the_remembered_sets_miss(variant):
+    # Each problem follows a nearby one: the remembered set is that one's, and where it is
+    # not this one's, the search from it (not Clarabel) finds the optimum, to the tight
+    # reference's rounding.
+    rng = np.random.default_rng(23)
+    ref = reference_qp(variant, 1e4, 0.01)
+    qp = MomentumQp(variant, 1e4, 0.01)  # type: ignore[arg-type]
+    search = searched(qp)
+    statuses: collections.Counter[str] = collections.Counter()
+    ran = found = 0
+    for _ in range(300):
+        problem = random_binding_problem(rng)
+        qp.solve(*nearby(rng, problem))
+        before = search.copy()
+        got, want = qp.solve(*problem), ref.solve(*problem)
+        ran += search["ran"] - before["ran"]
+        found += search["found"] - before["found"]
+        statuses[got.status] += 1
+        assert got.ok and want.ok, (got.status, want.status)
+        exact = got.status in ("ActiveSet", "ClosedForm") and want.status == "Solved"
+        atol = (SHORTCUT_ATOL if exact else CLARABEL_ATOL) * (1 + np.abs(want.qd).max())
+        np.testing.assert_allclose(got.qd, want.qd, atol=atol, rtol=0)
+    assert ran > 50, (statuses, ran, found)
+    assert found > 0.5 * ran, (statuses, ran, found)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("case", ["ties", "dependent rows", "zero row"])
+def test_the_search_on_degenerate_problems_is_exact_or_leaves_them_to_clarabel(variant, case):
+    # Ties: the target reachable exactly at a corner of the box, with some joints held at a
+    # point, so met rows and bounds at their edges coincide.  Dependent rows: the coupling's
+    # rows rank deficient (two rows alike, or one zero), so some sets' solves are singular.
+    # What the shortcuts accept is the tight reference's optimum; the rest is Clarabel's own
+    # answer (at its default tolerances, which a zero row makes coarse).
+    rng = np.random.default_rng(31)
+    ref = reference_qp(variant, 1e4, 0.01)
+    plain = MomentumQp(variant, 1e4, 0.01, closed_form_first=False)  # type: ignore[arg-type]
+    qp = MomentumQp(variant, 1e4, 0.01)  # type: ignore[arg-type]
+    search = searched(qp)
+    statuses: collections.Counter[str] = collections.Counter()
+    for _ in range(100):
+        inertia, coupling, target, bounds = random_binding_problem(rng)
+        if case == "ties":
+            lower, upper = bounds.lower.copy(), bounds.upper.copy()
+            held = rng.random(6) < 0.3
+            upper[held] = lower[held]
+            corner = np.where(rng.random(6) < 0.5, lower, upper)
+            bounds = box(lower, upper)
+            target = coupling @ (qp.selection @ np.linalg.pinv(qp.selection) @ corner)
+        elif case == "dependent rows":
+            coupling[2] = coupling[1] * rng.choice([-1.0, 0.5, 2.0])
+        else:
+            coupling[rng.integers(3)] = 0.0
+        problem = (inertia, coupling, target, bounds)
+        qp.solve(*nearby(rng, problem))
+        got = qp.solve(*problem)
+        statuses[got.status] += 1
+        assert got.ok, got.status
+        if got.status in ("ActiveSet", "ClosedForm"):
+            want = ref.solve(*problem)
+            exact = want.status == "Solved"
+            if not want.ok:
+                want = plain.solve(*problem)
+            atol = (SHORTCUT_ATOL if exact else CLARABEL_ATOL) * (1 + np.abs(want.qd).max())
+            np.testing.assert_allclose(got.qd, want.qd, atol=atol, rtol=0)
+        else:
+            np.testing.assert_allclose(got.qd, plain.solve(*problem).qd, atol=1e-12, rtol=0)
+    assert search["ran"] > 0 and statuses["ActiveSet"] > 0, (statuses, search)
 
 
 def _seeded(variant: str) -> tuple[MomentumQp, np.ndarray, np.ndarray, np.ndarray, CycleBounds]:

@@ -23,10 +23,10 @@ Variants: the slave velocity is ``qd2 = S z`` with a fixed selection matrix ``S`
 Most cycles of a feasible task bind no bound; then the QP's optimum is the closed-form KKT point
 (checked for optimality: inside the box, multipliers below the slack weights) and the interior
 point solve is skipped (``closed_form_first``, status ``ClosedForm``).  When a bound binds, the
-active sets that were optimal in the last few cycles (which bounds bind, which momentum rows are
-left unmet and on which side) are tried next, then corrections of them, each one small
-equality-constrained KKT solve checked against the full optimality conditions of the convex QP
-(``control/qp_active_set.py``, status ``ActiveSet``).  A point passing the check *is* the QP's
+active sets that were optimal in the last cycles (which bounds bind, which momentum rows are
+left unmet and on which side) are tried next, then a dual active-set search from them, each
+step one small equality-constrained KKT solve; what it returns is checked against the full
+optimality conditions of the convex QP (``control/qp_active_set.py``, status ``ActiveSet``).  A point passing the check *is* the QP's
 unique optimum (H is positive definite, the KKT conditions are sufficient), so this only saves
 time; anything else goes to Clarabel, whose answer is remembered for the next cycle.
 ``MomentumQp.active_set = False`` leaves every such cycle to Clarabel (the benchmark's baseline);

@@ -22,12 +22,17 @@ a badly conditioned solve is never accepted.  The allowance for rounding scales 
 solution: the unmet rows' pull (slack weight ~1e4-1e6 times the coupling) is many orders above
 ``H z``, and ``z`` comes out of that cancellation with errors of ~1e-9.
 
-Guesses tried, cheapest first: the few active sets that were optimal in recent cycles, the
-most recent first, but the one before it first right after a change (a saturated slave often
-alternates between two: on the binding-bounds benchmark this order finds the optimum at the
-first guess in 4 of 5 cycles instead of 7 of 10), then corrections of the most recent one and of
-"nothing binds" where a check failed (primal-dual active set), a few times each.  Anything still
-unverified returns None.
+Guesses tried, cheapest first: the active set optimal most recently, but the one before it
+right after a change (a saturated slave often alternates between two: on the binding-bounds
+benchmark this finds the optimum at the first guess in 4 of 5 cycles instead of 7 of 10).
+Where it misses, the optimum is usually a few rows away, and the guess's solve usually keeps
+every multiplier within its limits while breaking a bound or an unmet row's side: the start
+of a dual active-set method (Goldfarb and Idnani's, :meth:`ActiveSetSolver._search`), which
+takes the row broken most in, lets go of any row whose multiplier reaches its limit on the
+way, and repeats, one solve a step, at most ``SEARCH_SOLVES`` of them.  On the binding-bounds
+benchmark it finds the optimum in one to three solves in most of the cycles the first guess
+misses, and 11 of 5000 cycles reach Clarabel instead of 191 with four guesses and no search.
+Whatever it finds passes the same checks as a guess; anything unverified returns None.
 
 Decoupled variant: joint 5's row is ``-(e2 + e3)``; with joints 2, 3 and 5 all at edges the
 three rows are dependent, so joint 5 is left out of the solve and checked on its own
@@ -47,6 +52,11 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 #: (momentum rows, bound rows) signs: see the module docstring.
 Guess = tuple[tuple[int, ...], tuple[int, ...]]
+#: One guess's solve (``ActiveSetSolver._solved``): its matrix, right-hand side, solution,
+#: multipliers, every row's value at the point, its own rows' targets, rounding allowance, size.
+_Solved = tuple[
+    FloatArray, FloatArray, FloatArray, list[float], list[float], list[float], float, float
+]
 
 #: A row (bound, met momentum row, an unmet row's residual sign) may be off by this much (rad/s,
 #: N s) on top of the rounding allowance, a multiplier be on the wrong side by this fraction of
@@ -57,10 +67,14 @@ KKT_DUAL_REL_TOL = 1e-9
 #: Rounding allowance of the checks, in units of (KKT matrix size) x (solution size): a few
 #: machine epsilons, what a backward stable solve of these <= 10 row systems leaves.
 ROUNDING = 16 * float(np.finfo(float).eps)
-#: Guesses evaluated per cycle before giving up (the remembered ones and corrections).
+#: Guesses evaluated per cycle before giving up on them (the remembered ones, then
+#: corrections); the first whose multipliers all hold starts the search instead.
 EVALUATIONS = 4
 #: Active sets remembered from recent cycles (most recent first).
 MEMORY = 4
+#: Solves the search may take once the guesses failed (most searches need one to three; the
+#: few that run out go to Clarabel).
+SEARCH_SOLVES = 8
 #: Guesses whose index arrays are kept (a task visits a few dozen active sets).
 LAYOUTS = 256
 
@@ -116,6 +130,8 @@ class ActiveSetSolver:
         "_target",
         "_point",
         "_row_price",
+        "_g_norms",
+        "_tried",
         "free",
     )
 
@@ -148,6 +164,8 @@ class ActiveSetSolver:
         self._target: list[float] = []
         self._point: list[bool] = []
         self._row_price: list[float] = [0.0, 0.0, 0.0]  # last multipliers of the met rows
+        self._tried: list[tuple[Guess, _Layout, _Solved]] = []  # this search's solves
+        self._g_norms: list[float] = np.linalg.norm(box_rows, axis=1).tolist()
         #: The active set "nothing binds, every row met".
         self.free: Guess = ((0, 0, 0), (0,) * nb)
 
@@ -210,9 +228,10 @@ class ActiveSetSolver:
         self._lower, self._upper, self._target = lower_l, upper_l, target_l
         self._point = [hi - lo <= KKT_PRIMAL_TOL for lo, hi in zip(lower_l, upper_l, strict=True)]
         self._row_price = [0.0, 0.0, 0.0]
+        self._tried = []
         # The remembered sets first ("nothing binds" last when the caller's closed form just
         # failed: only its corrections are new), then the corrections of each failed guess,
-        # breadth first (a remembered set is often one correction away), up to the budget.
+        # breadth first, up to EVALUATIONS; then the search from the guesses' solves.
         free = self.free
         memory = self._memory
         if self._changed:
@@ -228,10 +247,17 @@ class ActiveSetSolver:
             found = self._evaluate(guess)
             if isinstance(found, np.ndarray):
                 return found, guess
+            tried = self._tried
+            if (
+                tried
+                and tried[-1][0] == guess
+                and self._multipliers_hold(*tried[-1][:2], tried[-1][2][3])
+            ):
+                break  # the search starts here
             if found is not None and found not in seen:
                 seen.add(found)
                 queue.append(found)
-        return None
+        return self._search(SEARCH_SOLVES)
 
     def _layout(self, guess: Guess) -> _Layout:
         layout = self._layouts.get(guess)
@@ -282,6 +308,19 @@ class ActiveSetSolver:
             k = min(layout.eq_rows, key=self._weights.__getitem__)
             eq_guess[k] = 1 if self._row_price[k] <= 0.0 else -1
             return (tuple(eq_guess), guess[1])
+        solved = self._solved(layout)
+        if solved is None:
+            return None
+        self._tried.append((guess, layout, solved))
+        kkt, rhs, sol, y, values, own, slack, size = solved
+        if self._optimal(guess, layout, y, values, own, slack):
+            return self._stationary(kkt, rhs, sol, size)
+        return self._corrected(guess, layout, y, values, slack)
+
+    def _solved(self, layout: _Layout) -> _Solved | None:
+        """One guess's equality-constrained solve: its matrix, right-hand side and solution,
+        the multipliers, every row's value at the point, the solve's own targets, the rounding
+        allowance and the solution's size; None for a singular or non-finite solve."""
         n = self.n
         kkt = self._kkt.ravel()[layout.flat]  # flat indices: a tenth of an np.ix_ pick
         rhs = np.zeros(kkt.shape[0])
@@ -299,19 +338,22 @@ class ActiveSetSolver:
         # What rounding may leave in the rows (a backward stable solve leaves errors of eps
         # times the matrix's and the solution's size).
         slack = KKT_PRIMAL_TOL + ROUNDING * self._kkt_norm * size
-        z = sol[:n]
-        values = (self._a @ z).tolist()
-        y = sol_l[n:]
-        own = rhs[n:].tolist()
-        if self._optimal(guess, layout, y, values, own, slack):
-            c = rhs[:n].tolist()
-            rows = (kkt[:n] @ sol).tolist()
-            stationarity = max(abs(g - ci) for g, ci in zip(rows, c, strict=True))
-            allowed = ROUNDING * (self._kkt_norm * (size + 1.0) + max(map(abs, c)))
-            if stationarity <= allowed:
-                return np.array(z)
-            return None
-        return self._corrected(guess, layout, y, values, slack)
+        values = (self._a @ sol[:n]).tolist()
+        return kkt, rhs, sol, sol_l[n:], values, rhs[n:].tolist(), slack, size
+
+    def _stationary(
+        self, kkt: FloatArray, rhs: FloatArray, sol: FloatArray, size: float
+    ) -> FloatArray | None:
+        """The solve's ``z`` if it holds stationarity against the original data, to rounding
+        (the last of the optimality checks), else None."""
+        n = self.n
+        c = rhs[:n].tolist()
+        rows = (kkt[:n] @ sol).tolist()
+        stationarity = max(abs(g - ci) for g, ci in zip(rows, c, strict=True))
+        allowed = ROUNDING * (self._kkt_norm * (size + 1.0) + max(map(abs, c)))
+        if stationarity <= allowed:
+            return np.array(sol[:n])
+        return None
 
     def _optimal(
         self, guess: Guess, layout: _Layout, y: list[float], values: list[float],
@@ -383,6 +425,202 @@ class ActiveSetSolver:
         corrected = (tuple(eq_guess), tuple(bound_guess))
         return None if corrected == guess else corrected
 
+    def _search(self, budget: int) -> tuple[FloatArray, Guess] | None:
+        """A dual active-set method (Goldfarb and Idnani's), at most ``budget`` solves more.
+
+        It starts from the first guess tried whose multipliers all hold (every active bound
+        pushing outwards, every met row priced within its slack weight): an optimum of fewer
+        rows than the QP's, broken only where the point leaves the box or leaves an unmet row
+        on its wrong side.  The row broken most is taken in (a bound at the edge it crosses,
+        an unmet row met), moving the point and the multipliers together from where they are
+        to that set's solve; where a multiplier reaches its limit on the way (a bound's zero,
+        a met row's slack weight) that row is let go there (the bound freed, the row left
+        unmet on the side it pulls) and the row being taken in is solved for again.  Each
+        solve keeps every multiplier within its limits, so the first set that breaks no row
+        is the optimum; it passes the same checks as any guess (``_optimal``,
+        ``_stationary``).  None when the budget runs out, a solve is singular, joint 5 is
+        implied (decoupled: joints 2, 3 and 5 at edges), or the checks fail for rounding."""
+        start = next((t for t in self._tried if self._multipliers_hold(t[0], t[1], t[2][3])), None)
+        if start is None:
+            return None
+        guess, layout, solved = start
+        b_norms = np.sqrt((self.coupling * self.coupling).sum(axis=1)).tolist()
+        while True:
+            kkt, rhs, sol, y, values, own, slack, size = solved
+            taken = self._most_broken(guess, values, slack, b_norms)
+            if taken is None:
+                if not self._optimal(guess, layout, y, values, own, slack):
+                    return None
+                z = self._stationary(kkt, rhs, sol, size)
+                return None if z is None else (z, guess)
+            now = self._multipliers(guess, layout, y)
+            kept = guess  # the set without the row being taken in
+            taken_row = taken[1] + 3 * taken[0]  # index into [momentum rows, bound rows]
+            while True:
+                if budget <= 0:
+                    return None
+                budget -= 1
+                guess = _changed(kept, *taken)
+                layout = self._layout(guess)
+                if layout.implied:
+                    return None
+                if layout.too_many:
+                    # The set had a row per variable: the row taken in depends on them, and
+                    # only the multipliers move, until one reaches its limit.
+                    moved = self._dual_only_step(kept, now, taken)
+                    if moved is None:
+                        return None
+                    now, let_go = moved
+                else:
+                    found = self._solved(layout)
+                    if found is None:
+                        return None
+                    solved = found
+                    then = self._multipliers(guess, layout, solved[3])
+                    theta, step_let_go = self._dual_step(guess, now, then)
+                    if step_let_go is None:
+                        break
+                    let_go = step_let_go
+                    now = [a + theta * (b - a) for a, b in zip(now, then, strict=True)]
+                if let_go[1] + 3 * let_go[0] == taken_row:
+                    guess = _changed(kept, *let_go)
+                    if let_go[0] or guess == kept:
+                        return None  # the row taken in pulls the wrong way: degenerate
+                    # The row cannot be met: its multiplier went across its whole range, and it
+                    # is left unmet on the other side, where the point leaves it.
+                    layout = self._layout(guess)
+                    found = self._solved(layout) if budget > 0 else None
+                    if found is None:
+                        return None
+                    budget -= 1
+                    solved = found
+                    break
+                kept = _changed(kept, *let_go)
+
+    def _dual_only_step(
+        self, kept: Guess, now: list[float], taken: tuple[int, int, int]
+    ) -> tuple[list[float], tuple[int, int, int]] | None:
+        """Taking a row into a set of one row per variable: the point stays, the row's
+        multiplier grows the way it pushes and the set's follow (``A_W' r = a``, the row's
+        direction in the set's rows), until one of the set's reaches its limit.  The moved
+        multipliers and the change that lets that row go, or None (no row reaches one)."""
+        layout = self._layout(kept)
+        if layout.implied or len(layout.rows_list) != self.n:
+            return None
+        bound, index, value = taken
+        row = 3 + index if bound else index
+        try:
+            r = small_solve(self._a[layout.rows_list].T.copy(), self._a[row].copy()).tolist()
+        except np.linalg.LinAlgError:
+            return None
+        # The row's multiplier moves by +tau * d: outwards for a bound taken in at an edge,
+        # from its pull -w s inwards for a momentum row met.
+        d = float(value) if bound else float(kept[0][index])
+        weights, point = self._weights, self._point
+        tau, let_go = math.inf, None
+        for i, ri in zip(layout.rows_list, r, strict=True):
+            rate = -d * ri  # d y_i / d tau
+            if i < 3:
+                w, a = weights[i], now[i]
+                if rate > 0.0 and (w - a) / rate < tau:
+                    tau, let_go = max(w - a, 0.0) / rate, (0, i, -1)
+                elif rate < 0.0 and (a + w) / -rate < tau:
+                    tau, let_go = max(a + w, 0.0) / -rate, (0, i, 1)
+            else:
+                j = i - 3
+                side = kept[1][j]
+                if not point[j] and rate * side < 0.0:
+                    a = now[i] * side
+                    if max(a, 0.0) / -(rate * side) < tau:
+                        tau, let_go = max(a, 0.0) / -(rate * side), (1, j, 0)
+        if not bound and 2.0 * weights[index] < tau:
+            # A momentum row's multiplier goes from one limit of its range to the other (the
+            # set's multipliers stay within theirs): the row stays unmet, on the other side.
+            tau, let_go = 2.0 * weights[index], (0, index, -int(d))
+        if let_go is None:
+            return None  # no limit reached
+        moved = list(now)
+        for i, ri in zip(layout.rows_list, r, strict=True):
+            moved[i] -= tau * d * ri
+        moved[row] += tau * d
+        return moved, let_go
+
+    def _multipliers_hold(self, guess: Guess, layout: _Layout, y: list[float]) -> bool:
+        """Every multiplier of a guess's solve within its limits (joint 5 implied: no)."""
+        if layout.implied:
+            return False
+        tol, weights, point = self._dual_tol, self._weights, self._point
+        ne = len(layout.eq_rows)
+        if any(abs(m) > weights[k] + tol for k, m in zip(layout.eq_rows, y[:ne], strict=True)):
+            return False
+        bound_guess = guess[1]
+        return all(
+            m * bound_guess[j] >= -tol or point[j] for j, m in zip(layout.act, y[ne:], strict=True)
+        )
+
+    def _multipliers(self, guess: Guess, layout: _Layout, y: list[float]) -> list[float]:
+        """Every row's multiplier in a guess's solve, [momentum rows, bound rows]: a met row's
+        and an active bound's from the solve, an unmet row's its pull (``-w_k sign_k``, where
+        a met row's would sit at that limit), a free bound's zero."""
+        eq_guess = guess[0]
+        out = [-w * side for w, side in zip(self._weights, eq_guess, strict=True)]
+        out += [0.0] * self.nb
+        ne = len(layout.eq_rows)
+        for k, m in zip(layout.eq_rows, y[:ne], strict=True):
+            out[k] = m
+        for j, m in zip(layout.act, y[ne:], strict=True):
+            out[3 + j] = m
+        return out
+
+    def _most_broken(
+        self, guess: Guess, values: list[float], slack: float, b_norms: list[float]
+    ) -> tuple[int, int, int] | None:
+        """The row the point breaks most, measured along the row (so bounds and momentum rows
+        compare), as the change that takes it in: a free bound at the edge it crosses, an
+        unmet row left on its wrong side met.  None when none is broken."""
+        lower, upper, target, eq_guess = self._lower, self._upper, self._target, guess[0]
+        worst, taken = 0.0, None
+        for k in range(3):
+            side = eq_guess[k]
+            wrong = -(target[k] - values[k]) * side
+            # (a zero row cannot be met: left to the final checks)
+            if side and b_norms[k] > 0.0 and wrong > slack and wrong / b_norms[k] > worst:
+                worst, taken = wrong / b_norms[k], (0, k, 0)
+        g_norms = self._g_norms
+        for j in range(self.nb):
+            if guess[1][j] == 0:
+                v = values[3 + j]
+                over, edge = (v - upper[j], 1) if v > upper[j] else (lower[j] - v, -1)
+                if over > slack and over / g_norms[j] > worst:
+                    worst, taken = over / g_norms[j], (1, j, edge)
+        return taken
+
+    def _dual_step(
+        self, guess: Guess, now: list[float], then: list[float]
+    ) -> tuple[float, tuple[int, int, int] | None]:
+        """How far the multipliers go from ``now`` towards ``then`` (the set's solve) before
+        one reaches its limit: ``(fraction, the change that lets that row go)``, or
+        ``(1, None)`` when all stay within theirs."""
+        tol, weights, point = self._dual_tol, self._weights, self._point
+        theta, let_go = 1.0, None
+        for k in range(3):
+            if guess[0][k] == 0:
+                a, b, w = now[k], then[k], weights[k]
+                if abs(b) > w + tol:
+                    limit = w if b > 0 else -w
+                    frac = max(limit - a, 0.0) / (b - a) if b > 0 else max(a - limit, 0.0) / (a - b)
+                    if frac < theta:
+                        theta, let_go = frac, (0, k, -1 if b > 0 else 1)
+        for j in range(self.nb):
+            side = guess[1][j]
+            if side and not point[j]:
+                a, b = now[3 + j] * side, then[3 + j] * side
+                if b < -tol:
+                    frac = max(a, 0.0) / (max(a, 0.0) - b)
+                    if frac < theta:
+                        theta, let_go = frac, (1, j, 0)
+        return theta, let_go
+
     def _implied_joint5_ok(
         self, mu: list[float], act: list[int], bound_guess: list[int], rates: list[float],
         slack: float,
@@ -411,6 +649,13 @@ class ActiveSetSolver:
             elif m < -tol and not self._point[slot]:
                 return False
         return bool(lo <= hi + tol)
+
+
+def _changed(guess: Guess, bound: int, index: int, value: int) -> Guess:
+    """``guess`` with one entry set: a bound row's (``bound``) or a momentum row's."""
+    rows, bounds = list(guess[0]), list(guess[1])
+    (bounds if bound else rows)[index] = value
+    return tuple(rows), tuple(bounds)
 
 
 __all__ = ["ActiveSetSolver", "Guess", "small_solve"]
