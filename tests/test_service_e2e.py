@@ -389,5 +389,7 @@ def test_session_ends_when_the_service_outlives_the_emulator_by_seconds(tmp_path
     )
     result = run_session(spec)
     assert result.controller["state"] in ("stopping", "stopped")
+    # A lockstep session is time-shared with its emulator: no poll window spins there.
+    assert "poll_window" not in result.controller
     assert result.recording.is_file() and result.truth.is_file()
     assert int(result.emulator["cycles"]) > 0

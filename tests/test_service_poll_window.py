@@ -271,6 +271,7 @@ def test_a_streaming_krc_is_answered_every_cycle_with_the_window_on_or_off(
     rt = dataclasses.replace(base.service.realtime, poll_lead_ms=lead_ms)
     cell = dataclasses.replace(base, service=dataclasses.replace(base.service, realtime=rt))
     svc = Service(cell)
+    svc.poll_window_allowed = True  # as run_service grants it under SCHED_FIFO
     svc.open()
     n = 40
     packet = krc_packet(0, cell.slave.start_pose).decode().replace(">0<", ">IPOC_<")

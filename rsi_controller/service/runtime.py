@@ -114,8 +114,10 @@ class Service:
         self.socks: dict[str, socket.socket] = {}
         self.camera_sock: socket.socket | None = None
         self.poll_window: PollWindow | None = None  # set up by run() when configured
-        # run_service clears it when the realtime set-up did not grant the window (no SCHED_FIFO).
-        self.poll_window_allowed = True
+        # Set by run_service when the realtime set-up granted the window (SCHED_FIFO). A service
+        # run otherwise (the lockstep sessions of the demo and the experiments, time-shared with
+        # their emulator) polls nothing: there the spin cost 100 us of CPU a cycle.
+        self.poll_window_allowed = False
         self._window_timer: asyncio.TimerHandle | None = None
         self._stop_requested_at: float | None = None
         self._terminal_at: float | None = None
