@@ -57,14 +57,14 @@ def test_each_item_is_reported_once_with_what_was_granted() -> None:
 
 
 def test_the_poll_window_runs_only_under_sched_fifo(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """The default cell (time-shared, the window configured) runs no window and warns of
-    nothing; a cell that asks for SCHED_FIFO gets the window exactly when SCHED_FIFO is granted
-    (a refusal is a warning); and run_service arms the window only when the set-up granted it."""
-    assert _poll_window(0.3, {"granted": True, "priority": 80}) == {"granted": True, "lead_ms": 0.3}
-    refused = _poll_window(0.3, {"granted": False, "why": "EPERM"})
+    """The window runs exactly when the reply path is SCHED_FIFO, set by the set-up or inherited
+    (as bench_latency and a unit's CPUSchedulingPolicy give it); the time-shared default cell
+    runs none and warns of nothing; a refused SCHED_FIFO that was asked for is a warning."""
+    assert _poll_window(0.3, True, asked_fifo=False) == {"granted": True, "lead_ms": 0.3}
+    refused = _poll_window(0.3, False, asked_fifo=True)
     assert refused["asked"] is True and refused["granted"] is False and refused["why"]
-    assert _poll_window(0.3, {"asked": False})["asked"] is False
-    assert _poll_window(0.0, {"granted": True, "priority": 80}) == {"asked": False}
+    assert _poll_window(0.3, False, asked_fifo=False)["asked"] is False
+    assert _poll_window(0.0, True, asked_fifo=True) == {"asked": False}
     lines: list[tuple[str, dict]] = []
     cell = cell_with(lock_memory=False, gc_freeze=False, event_loop="asyncio")
     assert cell.service.realtime.poll_lead_ms > 0 and cell.service.realtime.sched_fifo_priority == 0
@@ -73,24 +73,37 @@ def test_the_poll_window_runs_only_under_sched_fifo(tmp_path) -> None:  # type: 
         report = setup.apply(lambda event, **fields: lines.append((event, fields)))
     finally:
         setup.close()
-    assert report["poll_window"]["granted"] is False
+    assert report["poll_window"]["granted"] is (os.sched_getscheduler(0) == os.SCHED_FIFO)
     assert "poll_window" not in lines[0][1]["denied"]
-    # The service itself, time-shared: no window in its final summary. (Imported here: another
+    # The service itself, time-shared and then under an inherited SCHED_FIFO (where permitted):
+    # the window in its final summary exactly when it ran SCHED_FIFO. (Imported here: another
     # test's subprocess imports this module without tests/ on its path.)
     from e2e_helpers import write_cell
 
     source = write_cell(tmp_path).source
     script = (
+        "import os, sys\n"
         "from rsi_controller.config import load_cell\n"
         "from rsi_controller.service import runtime\n"
+        "if sys.argv[1] == 'fifo':\n"
+        "    try:\n"
+        "        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))\n"
+        "    except OSError:\n"
+        "        pass\n"
+        "fifo = os.sched_getscheduler(0) == os.SCHED_FIFO\n"
         f"final = runtime.run_service(load_cell({str(source)!r}), max_duration_s=0.3)\n"
-        "print('WINDOW', 'poll_window' in final)\n"
+        "print('FIFO', fifo, 'WINDOW', 'poll_window' in final)\n"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, timeout=60
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "WINDOW False" in proc.stdout
+    for policy in ("other", "fifo"):
+        proc = subprocess.run(
+            [sys.executable, "-c", script, policy], capture_output=True, text=True, timeout=60
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        line = proc.stdout.strip().splitlines()[-1].split()
+        assert line[0] == "FIFO" and line[2] == "WINDOW", line
+        assert line[3] == line[1], (policy, line)
+        if policy == "other":
+            assert line[1] == "False"
 
 
 def test_the_event_loop_falls_back_to_asyncio_only_without_uvloop() -> None:

@@ -24,7 +24,8 @@ the ``realtime`` line, with what was asked, what was granted and why not:
   runnable and got 10 ms of CPU in 90). One below: the reply path still preempts them on a
   shared core.
 * ``poll_window``: the poll window before each KRC packet is due (``poll_lead_ms``,
-  service/poll_window.py) runs only with SCHED_FIFO granted. Its spin is bounded, but
+  service/poll_window.py) runs only with the reply path under SCHED_FIFO (set here or
+  inherited). Its spin is bounded, but
   time-shared it takes the CPU from whatever shares the core, and on a machine where the packet's
   sender shares it too the worst runs had more late replies with the window on (docs/design.md
   section 6); under SCHED_FIFO on the sensor PC it holds nobody up.
@@ -120,7 +121,9 @@ class RealtimeSetup:
             )
         else:
             report["helper_threads"] = {"asked": False}
-        report["poll_window"] = _poll_window(rt.poll_lead_ms, report["sched_fifo"])
+        report["poll_window"] = _poll_window(
+            rt.poll_lead_ms, _runs_fifo(), asked_fifo=rt.sched_fifo_priority > 0
+        )
         self._switch_interval_was = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         report["switch_interval"] = {
@@ -164,19 +167,26 @@ class RealtimeSetup:
             self._switch_interval_was = None
 
 
-def _poll_window(lead_ms: float, sched_fifo: dict[str, Any]) -> dict[str, Any]:
-    """Whether the poll window may run: configured, and the reply path under SCHED_FIFO. Not
-    asked when SCHED_FIFO was not asked either (the time-shared default cell), so that is no
-    warning; asked and refused with SCHED_FIFO refused."""
+def _poll_window(lead_ms: float, runs_fifo: bool, asked_fifo: bool) -> dict[str, Any]:
+    """Whether the poll window may run: configured, and the reply path under SCHED_FIFO, set by
+    this set-up or inherited (chrt, the unit's CPUSchedulingPolicy). A refusal is a warning only
+    when SCHED_FIFO was asked for (the time-shared default cell is not warned about)."""
     if lead_ms <= 0:
         return {"asked": False}
-    if sched_fifo.get("granted"):
+    if runs_fifo:
         return {"granted": True, "lead_ms": lead_ms}
     return {
-        "asked": bool(sched_fifo.get("asked", True)),
+        "asked": asked_fifo,
         "granted": False,
         "why": "runs only under SCHED_FIFO (time-shared, its spin takes the CPU from others)",
     }
+
+
+def _runs_fifo() -> bool:
+    try:
+        return os.sched_getscheduler(0) == os.SCHED_FIFO
+    except (OSError, AttributeError):  # no such call on this platform
+        return False
 
 
 def _helper_threads_to_fifo(priority: int) -> dict[str, Any]:
