@@ -158,7 +158,8 @@ def test_locked_memory_does_not_read_in_every_mapped_page() -> None:
     assert lock["on_fault"] is True
 
 
-def test_the_service_threads_run_real_time_just_below_the_reply_path(tmp_path) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.parametrize("fifo_from", ["config", "inherited"])
+def test_the_service_threads_run_real_time_just_below_the_reply_path(tmp_path, fifo_from) -> None:  # type: ignore[no-untyped-def]
     """A thread left time-shared (at the parent's nice) that holds the GIL when a packet
     arrives keeps the SCHED_FIFO reply path waiting for as long as the host's other work keeps
     that thread off a CPU: soaks under load saw packets wait 11-22 ms in the socket with the
@@ -167,6 +168,15 @@ def test_the_service_threads_run_real_time_just_below_the_reply_path(tmp_path) -
     script = (
         "import json, os, sys\n"
         "from pathlib import Path\n"
+        "config_priority = 10\n"
+        "if sys.argv[2] == 'inherited':\n"
+        "    # As chrt or a unit's CPUSchedulingPolicy give it: before any thread starts, so\n"
+        "    # every thread inherits priority 10; the cell asks for nothing.\n"
+        "    config_priority = 0\n"
+        "    try:\n"
+        "        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))\n"
+        "    except OSError:\n"
+        "        pass\n"
         "from rsi_controller.service.logs import QueuedWriter\n"
         "from rsi_controller.service.recorder import Recorder\n"
         "from tests.test_service_realtime import cell_with\n"
@@ -174,7 +184,7 @@ def test_the_service_threads_run_real_time_just_below_the_reply_path(tmp_path) -
         "recorder = Recorder(Path(sys.argv[1]) / 'r.controller.parquet')\n"
         "writer = QueuedWriter(open(os.devnull, 'w'))\n"
         "lines = []\n"
-        "setup = RealtimeSetup(cell_with(sched_fifo_priority=10, lock_memory=False,\n"
+        "setup = RealtimeSetup(cell_with(sched_fifo_priority=config_priority, lock_memory=False,\n"
         "    gc_freeze=False, cpu_dma_latency=False, event_loop='asyncio'))\n"
         "report = setup.apply(lambda event, **f: lines.append(f))\n"
         "def policy(tid):\n"
@@ -186,7 +196,7 @@ def test_the_service_threads_run_real_time_just_below_the_reply_path(tmp_path) -
         "print(json.dumps(out))\n"
     )
     out = subprocess.run(
-        [sys.executable, "-c", script, str(tmp_path)],
+        [sys.executable, "-c", script, str(tmp_path), fifo_from],
         capture_output=True,
         text=True,
         timeout=120,
@@ -195,11 +205,12 @@ def test_the_service_threads_run_real_time_just_below_the_reply_path(tmp_path) -
     )
     result = json.loads(out.stdout.strip().splitlines()[-1])
     report = result["report"]
-    if not report["sched_fifo"]["granted"]:  # without CAP_SYS_NICE: nothing raised, and said so
-        assert report["helper_threads"] == {
-            "granted": False,
-            "why": "no SCHED_FIFO for the service",
-        }
+    if result["main"][0] != os.SCHED_FIFO:  # without CAP_SYS_NICE: nothing raised, and said so
+        assert report["helper_threads"] == (
+            {"granted": False, "why": "no SCHED_FIFO for the service"}
+            if fifo_from == "config"
+            else {"asked": False}
+        )
         return
     assert result["main"] == [os.SCHED_FIFO, 10]
     assert result["threads"] == {"recorder": [os.SCHED_FIFO, 9], "writer": [os.SCHED_FIFO, 9]}

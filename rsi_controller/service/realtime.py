@@ -15,9 +15,10 @@ the ``realtime`` line, with what was asked, what was granted and why not:
   Needs write access to the device (root, or a udev rule on the sensor PC).
 * ``cpu_affinity`` and ``sched_fifo_priority`` as configured (``CAP_SYS_NICE`` /
   ``LimitRTPRIO`` for SCHED_FIFO).
-* ``helper_threads``: with SCHED_FIFO granted, the service's other Python threads (the
-  recorder's writer, the log writer, the metrics server; started before the set-up, so still
-  time-shared at the parent's nice) go to SCHED_FIFO one priority below the reply path. A
+* ``helper_threads``: with the reply path under SCHED_FIFO (granted here or inherited), the
+  service's other Python threads (the recorder's writer, the log writer, the metrics server;
+  started before the set-up, so time-shared at the parent's nice, or at the reply path's own
+  priority when SCHED_FIFO was inherited) go to SCHED_FIFO one priority below the reply path. A
   thread holding the GIL when a packet arrives keeps the reply path waiting until it runs
   again: time-shared, that is as long as the host's other work keeps it off a CPU (a soak at
   load average 5: the reply path 16 ms in ``futex`` while the recorder's thread, nice 10, was
@@ -113,16 +114,17 @@ class RealtimeSetup:
                 }
         else:
             report["sched_fifo"] = {"asked": False}
-        if rt.sched_fifo_priority > 0:
-            report["helper_threads"] = (
-                _helper_threads_to_fifo(max(1, rt.sched_fifo_priority - 1))
-                if report["sched_fifo"]["granted"]
-                else {"granted": False, "why": "no SCHED_FIFO for the service"}
-            )
+        # What the reply path runs under, set above or inherited (chrt, the unit's
+        # CPUSchedulingPolicy): the helper threads and the poll window follow that.
+        fifo_priority = _fifo_priority()
+        if fifo_priority > 0:
+            report["helper_threads"] = _helper_threads_to_fifo(max(1, fifo_priority - 1))
+        elif rt.sched_fifo_priority > 0:
+            report["helper_threads"] = {"granted": False, "why": "no SCHED_FIFO for the service"}
         else:
             report["helper_threads"] = {"asked": False}
         report["poll_window"] = _poll_window(
-            rt.poll_lead_ms, _runs_fifo(), asked_fifo=rt.sched_fifo_priority > 0
+            rt.poll_lead_ms, fifo_priority > 0, asked_fifo=rt.sched_fifo_priority > 0
         )
         self._switch_interval_was = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL_S)
@@ -182,11 +184,14 @@ def _poll_window(lead_ms: float, runs_fifo: bool, asked_fifo: bool) -> dict[str,
     }
 
 
-def _runs_fifo() -> bool:
+def _fifo_priority() -> int:
+    """The calling thread's SCHED_FIFO priority; 0 when it is time-shared."""
     try:
-        return os.sched_getscheduler(0) == os.SCHED_FIFO
+        if os.sched_getscheduler(0) != os.SCHED_FIFO:
+            return 0
+        return int(os.sched_getparam(0).sched_priority)
     except (OSError, AttributeError):  # no such call on this platform
-        return False
+        return 0
 
 
 def _helper_threads_to_fifo(priority: int) -> dict[str, Any]:
