@@ -190,3 +190,40 @@ def test_a_tracking_frame_queued_before_a_krc_packet_is_taken_first(service):
         cam.close()
     assert seen == ["camera", "krc"]
     assert core.estimator.frames == 1
+
+
+def test_a_tracking_frame_that_comes_after_both_krc_packets_waits_for_their_replies(service):
+    """Both KRCs send at the same instant and the tracking PC on its own clock: a frame that
+    came after the packets is taken once both replies are out, not before them (it would hold
+    them up and change the slave's state under its command computed ahead)."""
+    svc, krc, cell = service
+    cam = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    cam.bind(("127.0.0.1", 0))
+    frame = (
+        b"fr 7\r\nts 1.000000\r\n6d 1 [1 1.000][1.000 2.000 3.000]"
+        b"[1.000000 0.000000 0.000000 0.000000 1.000000 0.000000 0.000000 0.000000 1.000000]\r\n"
+    )
+    seen: list[str] = []
+    core = svc.core
+    on_camera, on_krc, sent = core.on_camera_datagram, core.on_krc_datagram, core.on_reply_sent
+    core.on_camera_datagram = lambda *a: (seen.append("camera"), on_camera(*a))[1]  # type: ignore[method-assign]
+    core.on_krc_datagram = lambda n, *a: (seen.append(f"{n} reply path"), on_krc(n, *a))[1]  # type: ignore[method-assign]
+    core.on_reply_sent = lambda n, *a: (seen.append(f"{n} sent"), sent(n, *a))[1]  # type: ignore[method-assign]
+    try:
+        for link in (cell.master, cell.slave):
+            krc.sendto(krc_packet(1000, link.start_pose), ("127.0.0.1", link.listen_port))
+        time.sleep(0.002)
+        cam.sendto(frame, ("127.0.0.1", cell.camera.listen_port))
+        time.sleep(0.01)  # all three queued before the loop reports any socket
+        svc._on_krc_readable("master")
+    finally:
+        cam.close()
+    assert seen == [
+        "master reply path",
+        "master sent",
+        "slave reply path",
+        "slave sent",
+        "camera",
+    ]
+    assert core.estimator.frames == 1  # taken in the same pass, once the replies were out
+    assert sorted(replies(krc)) == [1000, 1000]

@@ -230,11 +230,14 @@ class Service:
             # Both KRCs send at about the same instant: the first reader answers both links,
             # and the loop still calls the other link's reader (as does the periodic check).
             return []
-        # A tracking frame that came before this packet is taken first: the command uses the
-        # newest pose, whatever order the loop reports the sockets in (one empty recv when
-        # there is none). The slave's next command is not computed again here, with packets
-        # waiting: its own packet takes the full path, the master's must not wait for it.
-        frames = self._on_camera_readable(replan=False)
+        # The queued tracking frames are read now and taken in the order they came: one that
+        # came before the slave's packet just before its reply (the command uses the newest
+        # pose, whatever order the loop reports the sockets in), the rest once the replies are
+        # out. A frame that came after the packets (the tracking PC sends on its own clock)
+        # must not hold up their replies, nor change the slave's state so that its command
+        # computed ahead no longer holds.
+        frames = self._read_frames()
+        taken = bool(frames)
         # The links never wait for each other's bookkeeping: a packet already waiting on the
         # other link (both KRCs send at about the same instant) is answered before either
         # link's recording row and next command (computed ahead) are done.
@@ -247,17 +250,18 @@ class Service:
             self._contain("wait for master", exc)
         for n in order:
             try:
-                if self._answer_newest(n):
+                if self._answer_newest(n, frames if n == self.cell.slave.name else None):
                     answered.append(n)
             except Exception as exc:
                 self._contain(f"{n} reader", exc)
         self.core.master_watch.waited_for_master = False
+        self._take_frames(frames, until=None)
         for n in answered:
             try:
                 self.core.after_reply(n)
             except Exception as exc:
                 self._contain(f"{n} after reply", exc)
-        if frames and self.cell.slave.name not in answered:
+        if taken and self.cell.slave.name not in answered:
             try:
                 self.core.after_camera()  # the replies are out: now off the reply path
             except Exception as exc:
@@ -322,8 +326,10 @@ class Service:
         watch.waited_for_master = not readable
         return bool(readable)
 
-    def _answer_newest(self, name: str) -> bool:
-        """Answer the newest queued packet of ``name``, if there is one; True if answered."""
+    def _answer_newest(self, name: str, frames: list[_Datagram] | None = None) -> bool:
+        """Answer the newest queued packet of ``name``, if there is one; True if answered.
+        ``frames``: tracking frames read, not yet taken; those that came before the packet
+        answered are taken (and removed) just before its reply path."""
         sock = self.socks[name]
         link = self.core.channels[name]
         datagrams = self._drain(sock, link.link.krc_ip, lambda ip: self._foreign(name, ip))
@@ -335,6 +341,8 @@ class Service:
         # Newest first: answer the newest packet that parses, skip the older ones.
         for i in range(len(datagrams) - 1, -1, -1):
             d = datagrams[i]
+            if frames:
+                self._take_frames(frames, until=d.t_rx)
             try:
                 reply = self.core.on_krc_datagram(name, d.data, d.t_read - self.t0)
             except Exception as exc:
@@ -387,22 +395,36 @@ class Service:
             expected=self.core.channels[name].link.krc_ip,
         )
 
-    def _on_camera_readable(self, replan: bool = True) -> bool:
-        """Take the queued tracking frames; True if there were any. ``replan``: compute the
-        slave's next command again now (none of its packets is waiting)."""
-        assert self.camera_sock is not None
-        taken = False
-        try:
-            for d in self._drain(
-                self.camera_sock, self.cell.camera.source_ip, self._camera_foreign
-            ):
-                self.core.on_camera_datagram(d.data, d.t_read - self.t0)
-                taken = True
-            if taken and replan:
+    def _on_camera_readable(self) -> bool:
+        """Take the queued tracking frames and compute the slave's next command again from
+        them (none of its packets is waiting); True if there were any."""
+        frames = self._read_frames()
+        self._take_frames(frames, until=None)
+        if frames:
+            try:
                 self.core.after_camera()
+            except Exception as exc:
+                self._contain("camera reader", exc)
+        return bool(frames)
+
+    def _read_frames(self) -> list[_Datagram]:
+        """The queued tracking frames, read (and stamped) but not yet taken."""
+        assert self.camera_sock is not None
+        try:
+            return self._drain(self.camera_sock, self.cell.camera.source_ip, self._camera_foreign)
         except Exception as exc:
             self._contain("camera reader", exc)
-        return taken
+            return []
+
+    def _take_frames(self, frames: list[_Datagram], until: float | None) -> None:
+        """Take the frames of ``frames`` that arrived by ``until`` (None: all), in order, and
+        remove them from it."""
+        while frames and (until is None or frames[0].t_rx <= until):
+            d = frames.pop(0)
+            try:
+                self.core.on_camera_datagram(d.data, d.t_read - self.t0)
+            except Exception as exc:
+                self._contain("camera reader", exc)
 
     def _camera_foreign(self, ip: str) -> None:
         self.core.camera_invalid += 1
