@@ -20,7 +20,7 @@ import pytest
 import test_service_runtime
 import yaml
 from e2e_helpers import write_cell
-from test_service_runtime import krc_packet, replies
+from test_service_runtime import TRACKING_FRAME, krc_packet, replies
 
 from rsi_controller.config import ConfigError, load_cell
 from rsi_controller.service import poll_window
@@ -109,17 +109,13 @@ def test_the_camera_is_served_in_the_window(service):
     svc, _, cell = service
     cam = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     cam.bind(("127.0.0.1", 0))
-    frame = (
-        b"fr 7\r\nts 1.000000\r\n6d 1 [1 1.000][1.000 2.000 3.000]"
-        b"[1.000000 0.000000 0.000000 0.000000 1.000000 0.000000 0.000000 0.000000 1.000000]\r\n"
-    )
     clock = SteppingClock()
     window = window_of(svc, clock)
     window.note_arrival("slave", clock(), b"")
     opens_at = window.next_due(clock.t) - LEAD_S
     clock.t = opens_at
     try:
-        cam.sendto(frame, ("127.0.0.1", cell.camera.listen_port))
+        cam.sendto(TRACKING_FRAME, ("127.0.0.1", cell.camera.listen_port))
         time.sleep(0.01)
         window.run(opens_at, svc._on_krc_readable, svc._on_camera_readable)
     finally:
@@ -143,12 +139,6 @@ class SleepingSelect:
         if not any(ready):
             self.clock.t += timeout
         return ready
-
-
-TRACKING_FRAME = (
-    b"fr 7\r\nts 1.000000\r\n6d 1 [1 1.000][1.000 2.000 3.000]"
-    b"[1.000000 0.000000 0.000000 0.000000 1.000000 0.000000 0.000000 0.000000 1.000000]\r\n"
-)
 
 
 def test_a_frame_before_the_window_opens_does_not_start_the_polling_early(service, monkeypatch):

@@ -26,6 +26,13 @@ def krc_packet(ipoc: int, axes_rad) -> bytes:
     ).encode()
 
 
+#: One valid tracking frame: body 1 at (1, 2, 3) mm, unrotated.
+TRACKING_FRAME = (
+    b"fr 7\r\nts 1.000000\r\n6d 1 [1 1.000][1.000 2.000 3.000]"
+    b"[1.000000 0.000000 0.000000 0.000000 1.000000 0.000000 0.000000 0.000000 1.000000]\r\n"
+)
+
+
 @pytest.fixture
 def service(tmp_path: Path):
     cell = write_cell(tmp_path)
@@ -171,17 +178,13 @@ def test_a_tracking_frame_queued_before_a_krc_packet_is_taken_first(service):
     svc, krc, cell = service
     cam = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     cam.bind(("127.0.0.1", 0))
-    frame = (
-        b"fr 7\r\nts 1.000000\r\n6d 1 [1 1.000][1.000 2.000 3.000]"
-        b"[1.000000 0.000000 0.000000 0.000000 1.000000 0.000000 0.000000 0.000000 1.000000]\r\n"
-    )
     seen: list[str] = []
     core = svc.core
     on_camera, on_krc = core.on_camera_datagram, core.on_krc_datagram
     core.on_camera_datagram = lambda *a: (seen.append("camera"), on_camera(*a))[1]  # type: ignore[method-assign]
     core.on_krc_datagram = lambda *a: (seen.append("krc"), on_krc(*a))[1]  # type: ignore[method-assign]
     try:
-        cam.sendto(frame, ("127.0.0.1", cell.camera.listen_port))
+        cam.sendto(TRACKING_FRAME, ("127.0.0.1", cell.camera.listen_port))
         krc.sendto(krc_packet(1000, cell.slave.start_pose), ("127.0.0.1", cell.slave.listen_port))
         time.sleep(0.01)  # both queued before the loop reports either socket
         # The loop may report the KRC socket first: the frame is still handled before it.
@@ -199,10 +202,6 @@ def test_a_tracking_frame_that_comes_after_both_krc_packets_waits_for_their_repl
     svc, krc, cell = service
     cam = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     cam.bind(("127.0.0.1", 0))
-    frame = (
-        b"fr 7\r\nts 1.000000\r\n6d 1 [1 1.000][1.000 2.000 3.000]"
-        b"[1.000000 0.000000 0.000000 0.000000 1.000000 0.000000 0.000000 0.000000 1.000000]\r\n"
-    )
     seen: list[str] = []
     core = svc.core
     on_camera, on_krc, sent = core.on_camera_datagram, core.on_krc_datagram, core.on_reply_sent
@@ -213,7 +212,7 @@ def test_a_tracking_frame_that_comes_after_both_krc_packets_waits_for_their_repl
         for link in (cell.master, cell.slave):
             krc.sendto(krc_packet(1000, link.start_pose), ("127.0.0.1", link.listen_port))
         time.sleep(0.002)
-        cam.sendto(frame, ("127.0.0.1", cell.camera.listen_port))
+        cam.sendto(TRACKING_FRAME, ("127.0.0.1", cell.camera.listen_port))
         time.sleep(0.01)  # all three queued before the loop reports any socket
         svc._on_krc_readable("master")
     finally:
