@@ -301,8 +301,9 @@ SERVICE_FIFO, KRC_FIFO = 70, 72
 
 
 def test_sigterm_ramps_down_and_sends_stop(tmp_path: Path):
-    cell = write_cell(tmp_path, rest_s=0.5, realtime={"sched_fifo_priority": SERVICE_FIFO})
-    assert cell.service.realtime.poll_lead_ms > 0  # the cell's default: the window is on
+    # The poll window configured as in the bundled cells: it runs where SCHED_FIFO is granted.
+    realtime = {"sched_fifo_priority": SERVICE_FIFO, "poll_lead_ms": 0.3}
+    cell = write_cell(tmp_path, rest_s=0.5, realtime=realtime)
     env = dict(os.environ, PYTHONPATH=str(REPO))
     controller = subprocess.Popen(
         [

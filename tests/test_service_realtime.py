@@ -66,8 +66,13 @@ def test_the_poll_window_runs_only_under_sched_fifo(tmp_path) -> None:  # type: 
     assert _poll_window(0.3, False, asked_fifo=False)["asked"] is False
     assert _poll_window(0.0, True, asked_fifo=True) == {"asked": False}
     lines: list[tuple[str, dict]] = []
-    cell = cell_with(lock_memory=False, gc_freeze=False, event_loop="asyncio")
-    assert cell.service.realtime.poll_lead_ms > 0 and cell.service.realtime.sched_fifo_priority == 0
+    cell = cell_with(
+        lock_memory=False,
+        gc_freeze=False,
+        event_loop="asyncio",
+        poll_lead_ms=0.3,
+        sched_fifo_priority=0,
+    )
     setup = RealtimeSetup(cell)
     try:
         report = setup.apply(lambda event, **fields: lines.append((event, fields)))
@@ -80,7 +85,7 @@ def test_the_poll_window_runs_only_under_sched_fifo(tmp_path) -> None:  # type: 
     # test's subprocess imports this module without tests/ on its path.)
     from e2e_helpers import write_cell
 
-    source = write_cell(tmp_path).source
+    source = write_cell(tmp_path, realtime={"poll_lead_ms": 0.3, "sched_fifo_priority": 0}).source
     script = (
         "import os, sys\n"
         "from rsi_controller.config import load_cell\n"
